@@ -101,8 +101,9 @@ class ApController(Node):
     #: The declared parameters (``ap_controller --help`` prints them).
     PARAMETER_SPECS = SPECS
 
-    def __init__(self):
-        super().__init__('ap_controller')
+    def __init__(self, **node_kwargs):
+        """Create the node; ``node_kwargs`` go to rclpy's Node (``cli_args``, ``context``)."""
+        super().__init__('ap_controller', **node_kwargs)
         p = declare_all(self, SPECS)
         guard_parameters(self, {n: self._live_parameter(n) for n in LIVE_PARAMETERS})
         self.params = self._controller_params(p)

@@ -59,8 +59,9 @@ class HeartRatePublisher(Node):
     #: The declared parameters (``hr_publisher --help`` prints them).
     PARAMETER_SPECS = SPECS
 
-    def __init__(self):
-        super().__init__('hr_publisher')
+    def __init__(self, **node_kwargs):
+        """Create the node; ``node_kwargs`` go to rclpy's Node (``cli_args``, ``context``)."""
+        super().__init__('hr_publisher', **node_kwargs)
         p = declare_all(self, SPECS)
         self.hr_b = p['hr_b_bpm']
         self.rate_hz = p['rate_hz']

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import Connection
 from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import decompress
@@ -106,6 +107,8 @@ class BagFiles:
         """Return what to give rosbags: the directory with its metadata.yaml, or the file."""
         if self.path.is_dir() and self.metadata is not None:
             return self.path
+        # Only a split bag has no single storage file, and it has its metadata.yaml.
+        assert self.storage is not None, f'{self.path}: no storage file and no metadata'
         return self.storage
 
 
@@ -322,7 +325,7 @@ class _Salvager:
         self.hashes: dict[str, str] = {}
         self.store = _typestore()
         self.schemas: dict[int, tuple[str, str, str]] = {}
-        self.conns: dict[int, object] = {}
+        self.conns: dict[int, Connection | None] = {}  # None: a channel without a schema
         self.result = Salvage()
         self._unknown_channel = 0
 
@@ -487,6 +490,8 @@ def _old_count(files: BagFiles) -> int | None:
 
 def _why(files: BagFiles) -> str:
     if files.unfinished:
+        # Only a single MCAP is inspected for a footer: a storage file is there.
+        assert files.storage is not None
         return f'{files.storage.name} is unfinished: {files.unfinished}'
     return f'metadata.yaml is broken: {files.metadata_problem}'
 
@@ -509,9 +514,12 @@ def open_bag(path, note=None, repair: bool = True):
         return
     if not repair:
         raise BagError(f'{files.path}: {_why(files)}')
+    # Not healthy, metadata fine: an unfinished MCAP, so a single storage file.
+    storage = files.storage
+    assert storage is not None
     with tempfile.TemporaryDirectory(prefix='t1d_ap_repaired_') as tmp:
-        copy = Path(tmp) / files.storage.stem
-        salvage = salvage_mcap(files.storage, copy, _old_hashes(files))
+        copy = Path(tmp) / storage.stem
+        salvage = salvage_mcap(storage, copy, _old_hashes(files))
         if not salvage.messages:
             raise BagError(f'{files.path}: {_why(files)}; no complete message in it')
         live = ' (still being recorded)' if files.recording else ''
@@ -537,6 +545,7 @@ class RepairReport:
         if not self.repaired:
             return f'{self.path}: nothing to repair (a finished bag with a valid metadata.yaml)'
         kept = ', '.join(str(k) for k in self.kept)
+        assert self.salvage is not None, 'a repair always salvages'
         return (f'repaired {self.path}: {self.salvage.describe()}; the original is kept as '
                 f'{kept}')
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -115,6 +116,13 @@ def as_scenario(scenario):
     return load_scenario(scenario)
 
 
+class _Noise(TypedDict, total=False):
+    """The CGM noise settings a caller gives instead of the scenario's."""
+
+    seed: int
+    sensor_noise: bool
+
+
 def session_for(patient, scenario=None, seed: int | None = None,
                 sensor_noise: bool | None = None) -> PatientSession:
     """Return the patient session the ``virtual_patient`` node builds for a trial scenario.
@@ -134,7 +142,7 @@ def session_for(patient, scenario=None, seed: int | None = None,
     """
     patient = _patient(patient)
     sc = as_scenario(scenario)
-    noise = {}
+    noise: _Noise = {}
     if seed is not None:
         noise['seed'] = int(seed)
     if sensor_noise is not None:

@@ -152,8 +152,8 @@ def read_csv_series(path: str, glucose: str | None) -> list[Series]:
             name = row[col['patient']] if 'patient' in col else default_name
             groups.setdefault(name, []).append(values)
     series = []
-    for name, values in groups.items():
-        a = np.array(values, dtype=float)
+    for name, rows in groups.items():
+        a = np.array(rows, dtype=float)
         t, g, hr, ins = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
         if np.any(np.diff(t) <= 0):
             raise ValueError(f'{path}: {name}: t_min does not increase')
@@ -178,13 +178,16 @@ def read_bag_series(path: str, glucose: str | None) -> list[Series]:
     if glucose is None:
         glucose = 'bg_mgdl' if found['bg'] is not None else 'cgm_mgdl'
     topic = _BAG_TOPICS[glucose]
+    in_bag: dict[str, str] = {}
     for needed in (topic, 'heart_rate'):
-        if found[needed] is None or len(topics[found[needed]][0]) == 0:
+        bag_topic = found[needed]
+        if bag_topic is None or len(topics[bag_topic][0]) == 0:
             listed = ', '.join(sorted(topics)) or 'none'
             raise ValueError(f'{path}: the bag has no {needed!r} messages (topics with '
                              f'messages: {listed})')
-    t_g, g = topics[found[topic]]
-    t_h, hr = topics[found['heart_rate']]
+        in_bag[needed] = bag_topic
+    t_g, g = topics[in_bag[topic]]
+    t_h, hr = topics[in_bag['heart_rate']]
     t0 = min(int(t_g[0]), int(t_h[0]))
     tg = (np.asarray(t_g, dtype=np.int64) - t0) / NS_PER_MIN
     th = (np.asarray(t_h, dtype=np.int64) - t0) / NS_PER_MIN
@@ -223,7 +226,7 @@ def _beta_scenario(series: Series):
     from t1d_common.units import MIN_PER_H
     from virtual_patient.simulator import Scenario
     minutes = int(math.ceil(max(series.t_glucose[-1], series.t_hr[-1])))
-    boluses = ()
+    boluses: tuple[Dose, ...] = ()
     basal = None
     if series.insulin_u_per_h is not None:
         # The CSV's row t is minute t's insulin rate: deliver it minute by minute as "boluses"

@@ -49,6 +49,12 @@ EVENT_MIN_DURATION_MIN = 15.0
 HYPO_L1_MGDL = 70.0
 HYPO_L2_MGDL = 54.0
 
+#: One hypoglycaemic event (see :func:`glucose_metrics`): times in min, nadir in mg/dL.
+Event = dict[str, float | bool | None]
+#: A value of a :func:`glucose_metrics` dict: a count, a metric (None: no valid data) or the
+#: list of events.
+MetricValue = int | float | None | list[Event]
+
 
 # --------------------------------------------------------------------------- helpers
 
@@ -126,13 +132,15 @@ def risk_function(glucose_mgdl):
     return f, 10.0 * f * f
 
 
-def _events(t, g, w, valid, threshold, max_gap_min):
+def _events(t, g, w, valid, threshold, max_gap_min) -> list[Event]:
     """Hypoglycaemic events below ``threshold`` (see :func:`glucose_metrics`)."""
-    events = []
+    events: list[Event] = []
     idx = np.flatnonzero(valid)
     in_event = False
     below_min = above_min = 0.0
-    run_start = above_start = ev_start = None
+    run_start: float | None = None
+    above_start: float | None = None
+    ev_start: float | None = None
     run_nadir = ev_nadir = math.inf
     prev_t = None
     for i in idx:
@@ -159,6 +167,8 @@ def _events(t, g, w, valid, threshold, max_gap_min):
                     above_start = ti
                 above_min += wi
                 if above_min >= EVENT_MIN_DURATION_MIN:
+                    # Set on entering the event and on its first reading at or above.
+                    assert ev_start is not None and above_start is not None
                     events.append(dict(start_min=ev_start, end_min=above_start,
                                        duration_min=above_start - ev_start,
                                        nadir_mgdl=ev_nadir, ended=True))
@@ -166,6 +176,7 @@ def _events(t, g, w, valid, threshold, max_gap_min):
     if in_event:
         last = idx[-1]
         end = float(t[last] + w[last])
+        assert ev_start is not None  # set on entering the event
         events.append(dict(start_min=ev_start, end_min=None, duration_min=end - ev_start,
                            nadir_mgdl=ev_nadir, ended=False))
     return events
@@ -227,7 +238,7 @@ def glucose_metrics(t_min, glucose_mgdl, max_gap_min: float = MAX_GAP_MIN) -> di
     t, g, valid = _as_trace(t_min, glucose_mgdl)
     w = sample_weights(t, max_gap_min)
     n_missing = int(np.count_nonzero(~valid))
-    out = dict(n_samples=int(t.size), n_missing=n_missing)
+    out: dict[str, MetricValue] = dict(n_samples=int(t.size), n_missing=n_missing)
     gv, wv = g[valid], w[valid]
     minutes_valid = float(np.sum(wv))
     out['minutes_valid'] = minutes_valid
@@ -322,27 +333,27 @@ def exercise_metrics(t_min, glucose_mgdl, start_min: float, end_min: float,
     in_after = np.where(valid, _overlap_min(t, w, end, stop), 0.0)
     in_win = in_ex + in_after
     below70, below54 = valid & (g < 70.0), valid & (g < 54.0)
-    out = dict(start_min=start, end_min=end, window_end_min=stop)
+    out: dict[str, float | None] = dict(start_min=start, end_min=end, window_end_min=stop)
     g0 = _value_at(t, g, w, valid, start)
     out['glucose_start_mgdl'] = g0
     out['glucose_end_mgdl'] = _value_at(t, g, w, valid, end)
     win = in_win > 0
+    nadir: float | None = None
+    nadir_t: float | None = None
     if np.any(win):
         k = int(np.argmin(np.where(win, g, np.inf)))
-        out['nadir_mgdl'], out['nadir_t_min'] = float(g[k]), float(t[k])
-    else:
-        out['nadir_mgdl'] = out['nadir_t_min'] = None
+        nadir, nadir_t = float(g[k]), float(t[k])
+    out['nadir_mgdl'], out['nadir_t_min'] = nadir, nadir_t
     ex = in_ex > 0
     out['nadir_exercise_mgdl'] = float(np.min(g[ex])) if np.any(ex) else None
-    out['drop_mgdl'] = (g0 - out['nadir_mgdl']
-                        if g0 is not None and out['nadir_mgdl'] is not None else None)
+    out['drop_mgdl'] = g0 - nadir if g0 is not None and nadir is not None else None
     out['tbr70_exercise_min'] = float(np.sum(in_ex[below70]))
     out['tbr70_after_min'] = float(np.sum(in_after[below70]))
-    out['tbr70_window_min'] = float(np.sum(in_win[below70]))
+    out['tbr70_window_min'] = tbr70_window = float(np.sum(in_win[below70]))
     out['tbr54_window_min'] = float(np.sum(in_win[below54]))
     minutes_valid = float(np.sum(in_win))
     out['minutes_valid'] = minutes_valid
-    out['tbr70_window_pct'] = (100.0 * out['tbr70_window_min'] / minutes_valid
+    out['tbr70_window_pct'] = (100.0 * tbr70_window / minutes_valid
                                if minutes_valid > 0 else None)
     return out
 
@@ -371,7 +382,7 @@ def population_summary(metrics: list) -> dict:
             if (isinstance(value, (int, float, np.integer, np.floating))
                     and not isinstance(value, (bool, np.bool_)) and key not in keys):
                 keys.append(key)
-    out = {}
+    out: dict[str, dict[str, int | float | None]] = {}
     for key in keys:
         vals = []
         for d in metrics:

@@ -74,7 +74,9 @@ def _time_amount(item, amount_attr):
 
 
 def _exercise_bouts(markers):
-    bouts = markers.get('exercise') or ()
+    bouts = markers.get('exercise')
+    if not bouts:
+        return []
     if len(bouts) == 2 and np.isscalar(bouts[0]):
         bouts = (bouts,)
     return [(float(s), float(e)) for s, e in bouts]

@@ -23,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from t1d_ros.environment import DISCOVERY_RANGE_VAR, LOCALHOST
 
@@ -124,7 +125,7 @@ def domain_in_use(domain_id: int, shm_dir: Path = Path('/dev/shm')) -> list[str]
     return evidence
 
 
-def _mapped_shm_files() -> set | None:
+def _mapped_shm_files() -> set[str] | None:
     """Return the /dev/shm files some process maps now (None where /proc cannot tell).
 
     A live participant maps its shared-memory port; a dead one's file stays behind, and
@@ -134,7 +135,7 @@ def _mapped_shm_files() -> set | None:
     proc = Path('/proc')
     if not (proc / 'self' / 'maps').exists():
         return None
-    mapped = set()
+    mapped: set[str] = set()
     for maps in proc.glob('[0-9]*/maps'):
         try:
             text = maps.read_text()
@@ -185,7 +186,7 @@ class Child:
     argv: list
     log_path: Path
     process: subprocess.Popen | None = None
-    _log: object = field(default=None, repr=False)
+    _log: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self, env: dict) -> None:
         """Start the process in a session of its own, output to its log file.
@@ -260,8 +261,8 @@ def stop_all(children, grace_s: float = STOP_GRACE_S) -> None:
 
 def clean_shared_memory() -> None:
     """Remove Fast DDS shared-memory files left by dead processes (``fastdds shm clean``)."""
-    tool = Path(sys.executable).parent / 'fastdds'
-    tool = str(tool) if tool.exists() else shutil.which('fastdds')
+    beside = Path(sys.executable).parent / 'fastdds'
+    tool = str(beside) if beside.exists() else shutil.which('fastdds')
     if tool:
         subprocess.run([tool, 'shm', 'clean'], stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL, timeout=30, check=False)

@@ -56,7 +56,7 @@ from t1d_common.parameters import ParamSpec
 from t1d_common.units import NS_PER_S
 from t1d_ros.parameters import declare_all
 from t1d_ros.qos import RELIABLE, SENSOR_INPUT
-from t1d_ros.run import run_node, take_one
+from t1d_ros.run import HeldGroup, run_node, take_one
 
 #: What is recorded by default: the topic table of docs/nodes.md.
 DEFAULT_TOPICS = list(TOPICS)
@@ -174,9 +174,15 @@ class Recorder(Node):
     NODE_NAME = 'recorder'
     PARAMETER_SPECS = SPECS
 
-    def __init__(self, **node_kwargs):
-        """Create the node; ``node_kwargs`` go to rclpy's Node (context, parameter_overrides)."""
+    def __init__(self, held: bool = False, **node_kwargs):
+        """Create the node; ``node_kwargs`` go to rclpy's Node (context, parameter_overrides).
+
+        ``held``: no executor runs the subscriptions; the owner calls :meth:`poll` (a
+        single-process trial, whose executor rounds would cost more than the takes), from the
+        thread that publishes ``/clock``, so no /clock comes while a poll takes the queues.
+        """
         self._writer = None
+        self._held = HeldGroup() if held else None
         self._stopping = False
         self._next_flush = 0.0
         try:
@@ -263,7 +269,7 @@ class Recorder(Node):
                          durability=qos.durability)
         return self.create_subscription(message_class(msgtype), topic,
                                         lambda data, info: self._on_message(topic, data, info),
-                                        qos, raw=True)
+                                        qos, raw=True, callback_group=self._held)
 
     def _connection(self, topic: str):
         """Return the bag connection of ``topic``, adding it on first use.
@@ -319,15 +325,19 @@ class Recorder(Node):
         if self._clock_topic is not None and topic != self._clock_topic:
             self._take_queued(self._clock_topic)
 
-    def _take_queued(self, topic: str, limit: int = DEPTH) -> int:
-        """Record up to ``limit`` messages waiting in a subscription's queue; return how many."""
+    def _take_queued(self, topic: str, limit: int = DEPTH, catch_up: bool = True) -> int:
+        """Record up to ``limit`` messages waiting in a subscription's queue; return how many.
+
+        ``catch_up``: take the /clock queued meanwhile before each message.
+        """
         sub = self._subs[topic]
         taken = 0
         while taken < limit:  # bounded: the other topics get their turn in the executor
             message = take_one(sub)
             if message is None:
                 break
-            self._catch_up_clock(topic)  # the /clock sent before it may have arrived since
+            if catch_up:
+                self._catch_up_clock(topic)  # the /clock sent before it may have come since
             self._record(topic, *message)
             taken += 1
         return taken
@@ -372,18 +382,30 @@ class Recorder(Node):
         next_spin = 0.0
         try:
             while not self._stopping and self._context_ok():
-                self._announce_ready()
-                if not self._take_all():
+                if not self.poll():
                     time.sleep(POLL_S)
                 if time.monotonic() >= next_spin:
                     executor.spin_once(timeout_sec=0)
                     next_spin = time.monotonic() + SPIN_PERIOD_S
-                if time.monotonic() >= self._next_flush:
-                    self.flush()
         finally:
             executor.remove_node(self)
             executor.shutdown(timeout_sec=0)
         return 0
+
+    def poll(self) -> int:
+        """Say ready once matched, record what is queued, flush if due; return how many."""
+        self._announce_ready()
+        if self._held is not None and self._clock_topic is not None:
+            # /clock first, then the rest: every /clock a message was sent after is marked
+            # (no /clock comes meanwhile), without one more take of /clock per message.
+            taken = self._take_queued(self._clock_topic) + sum(
+                self._take_queued(topic, catch_up=False) for topic in self._subs
+                if topic != self._clock_topic)
+        else:
+            taken = self._take_all()
+        if time.monotonic() >= self._next_flush:
+            self.flush()
+        return taken
 
     def _announce_ready(self):
         """Publish recorder/ready once every ready topic has a matched publisher."""

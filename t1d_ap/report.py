@@ -124,8 +124,9 @@ def _traces(bag_path, note=None) -> tuple[dict, int]:
     origin = min(firsts) if firsts and min(firsts) >= WALL_CLOCK_NS else 0
     out = {}
     for topic in TRACE_TOPICS:
-        if names[topic] is not None:
-            t_ns, values = topics[names[topic]]
+        name = names[topic]
+        if name is not None:
+            t_ns, values = topics[name]
             trace = (_minutes(np.asarray(t_ns, dtype=np.int64) - origin, origin > 0),
                      np.asarray(values, dtype=float))
             out[topic] = _last_per_time(*trace, topic, note) if topic in GLUCOSE_TOPICS \
@@ -192,7 +193,7 @@ def bag_report(bag_path, out_dir, title: str, exercise_windows=None, meals=(),
     from t1d_ap.plots import trial_figure
     traces, origin = _traces(bag_path, note)
     empty = (np.array([]), np.array([]))
-    exercise_info = {'exercise_source': 'given'}
+    exercise_info: dict[str, object] = {'exercise_source': 'given'}
     if exercise_windows is None:
         hr_t, hr = traces.get('heart_rate', empty)
         profile_hr_b = traces.get('profile', {}).get('hr_b_bpm')

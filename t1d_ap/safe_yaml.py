@@ -24,13 +24,15 @@ else:  # pragma: no cover - PyYAML built without libyaml
     from yaml.reader import Reader
     from yaml.scanner import Scanner
 
-    class _Parser(Reader, Scanner, Parser):
+    class _PyParser(Reader, Scanner, Parser):
         """The pure-Python reader, scanner and parser."""
 
         def __init__(self, stream):
             Reader.__init__(self, stream)
             Scanner.__init__(self)
             Parser.__init__(self)
+
+    _Parser = _PyParser
 
 
 class YamlInputError(ValueError):

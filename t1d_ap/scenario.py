@@ -504,7 +504,8 @@ def _param_value(default, low, high, v, where, choices=None,
         if not isinstance(v, list) or not v:
             raise ScenarioError(f'{where}: expected a non-empty list of numbers, got '
                                 f'{_describe(v)}')
-        item = Number(*item_bounds, '', open_low=True)
+        item_low, item_high = item_bounds
+        item = Number(item_low, item_high, '', open_low=True)
         return [_number(item, x, f'{where}[{i}]') for i, x in enumerate(v)]
     raise TypeError(f'parameter {where} has an unsupported default {default!r}')
 
@@ -583,8 +584,8 @@ def parse_scenario(data, default_name: str = 'scenario', base_dir: Path = Path('
     glucagon = tuple(Dose(r['t_min'], r['ug']) for r in rescue['glucagon'])
     for i, r in enumerate(dextrose):
         _within(r.t_min, duration, f'rescue.dextrose[{i}].t_min')
-    for i, r in enumerate(glucagon):
-        _within(r.t_min, duration, f'rescue.glucagon[{i}].t_min')
+    for i, dose in enumerate(glucagon):
+        _within(dose.t_min, duration, f'rescue.glucagon[{i}].t_min')
     _per_minute(meals + dextrose, lambda m: m.grams, L.CARBS_MAX_G, 'g of carbohydrate',
                 'meals')
     _per_minute(glucagon, lambda g: g.amount, L.GLUCAGON_MAX_UG, 'ug of glucagon',
@@ -643,13 +644,14 @@ def json_schema() -> dict:
     Rules across fields are in the descriptions: times before ``duration_min``, the heart-rate
     peak, per-minute totals, bouts or ``hr_file``.
     """
-    out = {'$schema': 'https://json-schema.org/draft/2020-12/schema',
-           'title': 't1d_exercise_ap scenario, version 1'}
+    out: dict[str, object] = {'$schema': 'https://json-schema.org/draft/2020-12/schema',
+                              'title': 't1d_exercise_ap scenario, version 1'}
     out.update(_json(SCHEMA))
     return out
 
 
-def _json(spec) -> dict:
+def _json(spec) -> dict[str, object]:
+    out: dict[str, object]
     if isinstance(spec, Record):
         nullable = spec is not SCHEMA and not spec.required
         out = {'description': spec.doc, 'type': ['object', 'null'] if nullable else 'object',
@@ -688,9 +690,9 @@ def _json(spec) -> dict:
     return out
 
 
-def _param_json(name: str) -> dict:
+def _param_json(name: str) -> dict[str, object]:
     default, low, high = _PARAM_TABLE[name]
-    out = {'description': _PARAM_DOCS[name]}
+    out: dict[str, object] = {'description': _PARAM_DOCS[name]}
     if isinstance(default, bool):
         out['type'] = 'boolean'
     elif isinstance(default, (int, float)):
@@ -702,7 +704,7 @@ def _param_json(name: str) -> dict:
         if name in _PARAM_CHOICES:
             out['enum'] = list(_PARAM_CHOICES[name])
     else:
-        items = {'type': 'number'}
+        items: dict[str, object] = {'type': 'number'}
         if name in _PARAM_ITEM_BOUNDS:
             low, high = _PARAM_ITEM_BOUNDS[name]
             items.update(exclusiveMinimum=low, maximum=high)

@@ -299,9 +299,9 @@ def run(args) -> int:
         unique = {(s.base, s.exercise): s for s in specs}
         patients = [s.build() for s in unique.values()]
     check_heart_rate(patients, scenario.bouts)
-    subjects = len(names) if specs is None else len(specs)
-    if args.metrics is None and subjects * (scenario.minutes + 1) > CSV_PATIENT_MINUTES_MAX:
-        raise ValueError(f'{subjects} subjects x {scenario.minutes + 1} rows is more than '
+    n_subjects = len(names) if specs is None else len(specs)
+    if args.metrics is None and n_subjects * (scenario.minutes + 1) > CSV_PATIENT_MINUTES_MAX:
+        raise ValueError(f'{n_subjects} subjects x {scenario.minutes + 1} rows is more than '
                          f'{CSV_PATIENT_MINUTES_MAX} rows of per-minute CSV: write --metrics '
                          'FILE instead')
     if specs is None and args.scheduler is None and args.metrics is None:

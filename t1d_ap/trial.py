@@ -75,6 +75,8 @@ EXTERNAL_SETTLE_S = 1.0
 #: How long a domain found in use is probed to name the nodes in it (discovery of an existing
 #: node took up to 2.1 s here, more under load; stops at the first node seen), s.
 NAME_PROBE_S = 8.0
+#: Name (and log name) of the one process of a ``single_process`` trial's nodes.
+SINGLE_PROCESS = 'nodes'
 #: Interpreter names that mean "this Python" in a controller command (it has the ROS wheels).
 PYTHON_NAMES = ('python', 'python3')
 
@@ -223,7 +225,8 @@ def controller_argv(command) -> list:
 
 def node_parameters(scenario: TrialScenario, patient: str, bag_path: Path, speed,
                     controller: Endpoints | None = None,
-                    progress_file: Path | None = None, hr_ahead: bool = False) -> dict:
+                    progress_file: Path | None = None, hr_ahead: bool = False,
+                    single_process: bool = False) -> dict:
     """Return the ``--params-file`` content of the nodes for one patient.
 
     ``controller``: the endpoints of an external controller (None: ``ap_controller``, whose
@@ -231,6 +234,7 @@ def node_parameters(scenario: TrialScenario, patient: str, bag_path: Path, speed
     ``hr_ahead`` (lockstep only): hr_publisher publishes every minute's heart rate at once and
     the patient relays it (no round trip per minute); False: the patient waits for each
     minute's from hr_publisher (what a test that holds time by relaying heart rate needs).
+    ``single_process``: our nodes run in one process (:mod:`t1d_ap.single_process`).
     """
     lockstep = speed == 'max'
     hr_ahead = hr_ahead and lockstep
@@ -288,6 +292,11 @@ def node_parameters(scenario: TrialScenario, patient: str, bag_path: Path, speed
         'progress_file': str(progress_file or ''),
         'lockstep_hr_ahead': hr_ahead,
     }
+    if single_process and not external:
+        # The grace covers DDS ordering across topics between processes. In one process Fast
+        # DDS delivers to a reader before publish() returns, so the controller's bolus (and
+        # glucagon, carbs) is queued before its basal: nothing comes after (a test checks).
+        patient_params['lockstep_grace_s'] = 0.0
     for key in ('max_basal_u_per_h', 'max_bolus_u', 'max_iob_u'):
         if key in scenario.pump:
             patient_params[key] = float(scenario.pump[key])
@@ -347,7 +356,7 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
               timeout_s: float | None = None, extra_args: dict | None = None,
               controller_command=None, preferred_domain: int | None = None,
               domain_attempts: int = 8, stall_s: float | None = None,
-              hr_ahead: bool = True) -> TrialRun:
+              hr_ahead: bool = True, single_process: bool = False) -> TrialRun:
     """Run one patient's trial; return where its bag is, or raise TrialFailed.
 
     ``controller_command`` (argv list or string; default: the scenario's ``controller.command``,
@@ -357,6 +366,9 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
     skipped, at most ``domain_attempts`` times. ``timeout_s`` and ``stall_s`` override
     :func:`time_limits`. ``hr_ahead`` (lockstep): the heart rate known ahead, relayed by the
     patient (:func:`node_parameters`); False: one heart-rate round trip per minute.
+    ``single_process``: our nodes in one process, on one executor (:mod:`t1d_ap.single_process`;
+    an external controller still runs in its own); the same parameters, topics and bag, and
+    the same supervision (progress, stall and time limits, stop requests, reserved domain).
     """
     command = controller_command if controller_command is not None \
         else scenario.controller_command
@@ -388,7 +400,7 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
                 domain.domain_id, speed)
             children.append(controller)
         params = node_parameters(scenario, patient, bag_path, speed, endpoints, progress,
-                                 hr_ahead)
+                                 hr_ahead, single_process)
         params_file = out_dir / 'params.yaml'
         params_file.write_text(yaml.safe_dump(params, sort_keys=False))
         modules = [('recorder', 't1d_ap.recorder')]
@@ -396,8 +408,15 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
             modules.append(('ap_controller', 'ap_controller.node'))
         modules += [('hr_publisher', 'hr_publisher.node'),
                     ('virtual_patient', 'virtual_patient.node')]
-        ours = [Child(name, node_argv(module, params_file, extra_args.get(name)),
-                      log_dir / f'{name}.log') for name, module in modules]
+        if single_process:
+            from t1d_ap.single_process import command_line
+            ours = [Child(SINGLE_PROCESS, command_line(
+                params_file, () if argv is None else ('ap_controller',),
+                {name: extra_args.get(name) for name, _ in modules}),
+                log_dir / f'{SINGLE_PROCESS}.log')]
+        else:
+            ours = [Child(name, node_argv(module, params_file, extra_args.get(name)),
+                          log_dir / f'{name}.log') for name, module in modules]
         for child in ours:
             children.append(child)
             child.start(env)
@@ -407,7 +426,7 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
         # is cleaned at the start of the next run.
         stop_all(children)
         domain.release()
-    recorder = next(c for c in children if c.name == 'recorder')
+    recorder = next(c for c in children if c.name in ('recorder', SINGLE_PROCESS))
     if recorder.returncode not in (0, None):
         raise TrialFailed(f'{patient}: recorder exited with {recorder.returncode} while '
                           f'closing the bag:\n{recorder.tail()}')
@@ -509,6 +528,9 @@ def _patient_failure(patient, code: int, external: bool) -> TrialFailed:
         hint = (' (a controller must subscribe to cgm and meal/announcement and publish '
                 'insulin/basal_rate: docs/controllers.md)') if external else ''
         return TrialFailed(f'virtual_patient: {graph}{hint}')
+    if patient.name == SINGLE_PROCESS:
+        return TrialFailed(f'the nodes (one process, single-process mode) exited with status '
+                           f'{code} (log {patient.log_path}):\n{patient.tail()}')
     return TrialFailed(f'virtual_patient exited with status {code}:\n{patient.tail()}')
 
 

@@ -19,7 +19,8 @@ import sys
 from concurrent.futures import as_completed, ThreadPoolExecutor
 from pathlib import Path
 
-HELP = 'run a scenario through the ROS 2 nodes (one process per node), record, report'
+HELP = ('run a scenario through the ROS 2 nodes (a process per node, or one: --single-process), '
+        'record, report')
 
 
 def add_arguments(p) -> None:
@@ -39,6 +40,10 @@ def add_arguments(p) -> None:
                    help="run this executable as the controller instead of ap_controller (split "
                         "like a shell; overrides the scenario's controller.command; see "
                         'docs/controllers.md)')
+    p.add_argument('--single-process', action='store_true',
+                   help='run our nodes of each trial in one process, on one executor (the '
+                        'same topics, parameters and bag; an external controller still runs '
+                        'in its own); see docs/scale.md')
     p.add_argument('--scheduler', metavar='ADDRESS|local:N',
                    help='run the trials as tasks on a Dask distributed cluster: a scheduler '
                         'address (tcp://host:8786; --out must be on a filesystem every worker '
@@ -100,6 +105,8 @@ def run(args) -> int:
         parse_scheduler(scheduler)
         if args.jobs != 1:
             raise ValueError('--jobs and --scheduler: give one (the cluster has its workers)')
+        if getattr(args, 'single_process', False):
+            raise ValueError('--single-process and --scheduler: not supported together yet')
     out = Path(args.out)
     with OutputLock(out):
         earlier = earlier_outputs(out, patients)
@@ -128,7 +135,9 @@ def _run_all(args, scenario, speed, patients, out: Path) -> int:
         with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
                 tqdm(total=len(patients), desc=scenario.name, unit='patient',
                      file=sys.stderr, disable=len(patients) < 2) as bar:
-            futures = {pool.submit(run_trial, scenario, name, out, speed): name
+            single = getattr(args, 'single_process', False)
+            futures = {pool.submit(run_trial, scenario, name, out, speed,
+                                   single_process=single): name
                        for name in patients}
             for future in as_completed(futures):
                 name = futures[future]

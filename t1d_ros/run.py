@@ -72,11 +72,11 @@ def spin_once(executor, node, timeout_sec=None) -> bool:
     except (KeyboardInterrupt, ExternalShutdownException, ConfigurationError):
         raise
     except Exception as exc:  # noqa: BLE001 (never die of a message)
-        _contain(node, exc)
+        contain_callback_error(node, exc)
         return False
 
 
-def _contain(node, exc: Exception) -> None:
+def contain_callback_error(node, exc: Exception) -> None:
     """Count, log and report (``report_callback_error``) an exception a callback raised."""
     n = node.__dict__['callback_errors'] = node.__dict__.get('callback_errors', 0) + 1
     log_counted(node, n, f'callback failed: {exc!r}', error=True)
@@ -136,7 +136,7 @@ def take_queued(node, subscriptions) -> int:
             try:
                 sub.callback(taken[0])
             except Exception as exc:  # noqa: BLE001 (never die of a message)
-                _contain(node, exc)
+                contain_callback_error(node, exc)
     return served
 
 

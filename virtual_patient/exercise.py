@@ -222,21 +222,48 @@ def activation(u_hr, hr_reserve_bpm, r50, hill_n):
 
 
 @numba.njit(cache=True, inline='always')
+def theta_rate(u_hr, tau_theta):
+    """Return the paper's (phi, rate) of theta for u_hr (bpm): phi = u/(1+u), 1/min."""
+    phi = u_hr / (1.0 + u_hr)
+    return phi, phi + 1.0 / tau_theta
+
+
+@numba.njit(cache=True, inline='always')
+def exercise_decayed(h0, theta0, w0, u_hr, exercising, phi, rate, eh, eth, ew):
+    """Return the paper's (h, theta, w) from the decay factors of an elapsed time s.
+
+    ``eh = exp(-s / tau_h)``, ``eth = exp(-rate s)`` (:func:`theta_rate`), ``ew = exp(-kappa
+    s)``: the batch kernel tabulates the factors that do not depend on u_hr once per patient.
+    """
+    h = u_hr + (h0 - u_hr) * eh
+    theta_inf = phi / rate
+    theta = theta_inf + (theta0 - theta_inf) * eth
+    w = u_hr if exercising > 0.5 else w0 * ew
+    return h, theta, w
+
+
+@numba.njit(cache=True, inline='always')
 def exercise_at(s, h0, theta0, w0, u_hr, exercising, tau_h, tau_theta, kappa):
     """Return the paper's (h, theta, w) a time ``s`` (min) after (h0, theta0, w0), u_hr held.
 
     ``exercising`` (0 or 1) selects w = u_hr (during exercise) or its exponential decay (after).
     """
-    h = u_hr + (h0 - u_hr) * math.exp(-s / tau_h)
-    phi = u_hr / (1.0 + u_hr)
-    rate = phi + 1.0 / tau_theta
-    theta_inf = phi / rate
-    theta = theta_inf + (theta0 - theta_inf) * math.exp(-rate * s)
-    if exercising > 0.5:
-        w = u_hr
-    else:
-        w = w0 * math.exp(-kappa * s)
-    return h, theta, w
+    phi, rate = theta_rate(u_hr, tau_theta)
+    return exercise_decayed(h0, theta0, w0, u_hr, exercising, phi, rate, math.exp(-s / tau_h),
+                            math.exp(-rate * s), math.exp(-kappa * s))
+
+
+@numba.njit(cache=True, inline='always')
+def bench_exercise_decayed(h0, sens0, w0, ua, gain, tau_s, eh, es, ew):
+    """Return the bench (h, s, w) from the decay factors of an elapsed time s (all tabulable).
+
+    ``eh = exp(-s / tau_h)``, ``es = exp(-s / tau_s)``, ``ew = exp(-kappa s)``.
+    """
+    h = ua + (h0 - ua) * eh
+    s_inf = gain * ua * tau_s
+    sens = s_inf + (sens0 - s_inf) * es
+    w = ua + (w0 - ua) * ew
+    return h, sens, w
 
 
 @numba.njit(cache=True, inline='always')
@@ -245,8 +272,5 @@ def bench_exercise_at(s, h0, sens0, w0, ua, tau_h, tau_s, kappa, gain):
 
     ``ua = a(u_hr) u_hr`` is the activated deviation (bpm); ``gain`` is A (per bpm min).
     """
-    h = ua + (h0 - ua) * math.exp(-s / tau_h)
-    s_inf = gain * ua * tau_s
-    sens = s_inf + (sens0 - s_inf) * math.exp(-s / tau_s)
-    w = ua + (w0 - ua) * math.exp(-kappa * s)
-    return h, sens, w
+    return bench_exercise_decayed(h0, sens0, w0, ua, gain, tau_s, math.exp(-s / tau_h),
+                                  math.exp(-s / tau_s), math.exp(-kappa * s))

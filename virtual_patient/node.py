@@ -65,8 +65,9 @@ class VirtualPatient(Node):
     #: The declared parameters (``virtual_patient --help`` prints them).
     PARAMETER_SPECS = SPECS
 
-    def __init__(self):
-        super().__init__('virtual_patient')
+    def __init__(self, **node_kwargs):
+        """Create the node; ``node_kwargs`` go to rclpy's Node (``cli_args``, ``context``)."""
+        super().__init__('virtual_patient', **node_kwargs)
         p = declare_all(self, SPECS)
         self.mode = p['time_mode']
         self.speed = p['speed']
@@ -364,9 +365,14 @@ class VirtualPatient(Node):
                                f'rate; a run of {self.duration_min} min needs '
                                f'{self.duration_min + 1}')
 
-    def run(self) -> int:
-        """Drive time in the configured mode until ``duration_min``; return the exit status."""
-        executor = rclpy.executors.SingleThreadedExecutor()
+    def run(self, executor=None) -> int:
+        """Drive time in the configured mode until ``duration_min``; return the exit status.
+
+        ``executor``: the one that also runs the other nodes of a single-process trial
+        (:mod:`t1d_ap.single_process`); None: one of its own, for this node alone.
+        """
+        if executor is None:
+            executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(self)
         try:
             waited = time.monotonic()

@@ -7,10 +7,14 @@ import shutil
 import struct
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from t1d_ap.csv_import.reading import CsvImport
 from t1d_ap.csv_import.samples import CsvImportError, Samples
 from t1d_ap.csv_import.times import iso_utc, NS_MAX
+
+if TYPE_CHECKING:  # imported where used: rosbags is slow to import
+    from rosbags.rosbag2 import Writer
 
 _PACK_DOUBLE = struct.Struct('<d').pack
 #: CDR encapsulation header (little endian) of a std_msgs/msg/Float64, before its 8 bytes.
@@ -38,8 +42,10 @@ class _AtomicBag:
         if storage not in plugins:
             raise CsvImportError(f'storage must be mcap or sqlite3, not {storage!r}')
         _check_new(out)
-        self.out, self.absolute, self.origin = out, absolute, None
-        self.writer = self.tmp = None
+        self.out, self.absolute = out, absolute
+        self.origin: int | None = None
+        self.writer: Writer | None = None
+        self.tmp: Path | None = None
         self._error = WriterError
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -52,10 +58,10 @@ class _AtomicBag:
             probe = typestore.serialize_cdr(typestore.types[msgtype](data=1.5), msgtype)
             assert bytes(probe) == _CDR_LE + _PACK_DOUBLE(1.5)  # the bytes written by write()
             # Named after the target, so the storage file is <out>/<out name>.mcap once renamed.
-            self.writer = Writer(self.tmp / out.name, version=9,
-                                 storage_plugin=plugins[storage])
-            self.writer.open()
-            self.conn = self.writer.add_connection(topic, msgtype, typestore=typestore)
+            self.writer = writer = Writer(self.tmp / out.name, version=9,
+                                          storage_plugin=plugins[storage])
+            writer.open()
+            self.conn = writer.add_connection(topic, msgtype, typestore=typestore)
         except (WriterError, OSError) as exc:
             self.abort()
             raise CsvImportError(f'cannot write {out}: {exc}') from None
@@ -71,6 +77,7 @@ class _AtomicBag:
         if not 0 <= stamp <= NS_MAX:
             raise CsvImportError(f'line {line_no}: stamp {stamp} ns is outside a bag\'s '
                                  f'0..2^63-1 ns')
+        assert self.writer is not None, 'write after commit or abort'
         try:
             self.writer.write(self.conn, stamp, _CDR_LE + _PACK_DOUBLE(value))
         except (self._error, OSError) as exc:
@@ -78,17 +85,19 @@ class _AtomicBag:
 
     def commit(self, custom: dict) -> Path:
         """Close the bag with ``custom`` as its custom_data and move it to ``out``."""
-        staged = self.writer.path
+        writer, tmp = self.writer, self.tmp
+        assert writer is not None and tmp is not None, 'commit after commit or abort'
+        staged = writer.path
         try:
             for key, value in custom.items():
-                self.writer.set_custom_data(key, value)
-            self.writer.close()
+                writer.set_custom_data(key, value)
+            writer.close()
             self.writer = None
             _check_new(self.out)  # someone else's, made while we were writing
             os.rename(staged, self.out)
         except (self._error, OSError) as exc:
             raise CsvImportError(f'cannot write {self.out}: {exc}') from None
-        self.tmp.rmdir()
+        tmp.rmdir()
         self.tmp = None
         return self.out
 
@@ -120,6 +129,8 @@ def _custom_data(samples: Samples, absolute: bool) -> dict:
         't1d_ap.stamps': 'absolute' if absolute else 'relative to the first sample',
     }
     if samples.epoch:
+        # Set by the first sample kept; a read that keeps none raises CsvImportError.
+        assert samples.first_ns is not None
         custom['t1d_ap.time_origin'] = iso_utc(samples.first_ns)
     return custom
 

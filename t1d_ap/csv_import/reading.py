@@ -21,6 +21,11 @@ MMOL_BELOW = 35.0
 class CsvImport:
     """One read of a CSV export: options checked, header found, then samples streamed."""
 
+    #: Per read (set by :meth:`samples`): whether the date times have a time zone (None
+    #: until the first), and the line of the first sample kept.
+    aware: bool | None
+    first_line: int | None
+
     def __init__(self, path, kind: str, unit: str = 'auto', time_column: str | None = None,
                  value_column: str | None = None, time_unit: str = 'auto',
                  date_order: str = 'auto', skip_bad: bool = False, absolute: bool = False):

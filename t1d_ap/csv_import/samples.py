@@ -120,4 +120,6 @@ class Samples:
     @property
     def span_s(self) -> float:
         """Return the time from the first to the last sample, s."""
-        return (self.last_ns - self.first_ns) / NS_PER_S if self.count else 0.0
+        if not self.count or self.first_ns is None or self.last_ns is None:
+            return 0.0  # no sample kept (the first one sets both stamps)
+        return (self.last_ns - self.first_ns) / NS_PER_S

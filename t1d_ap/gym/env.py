@@ -91,7 +91,7 @@ def patient_list(patient) -> list[Patient]:
     return [get_patient(n) for n in names]
 
 
-def spaces_for(pump, include_iob: bool, bolus: bool):
+def spaces_for(pump, include_iob: bool, bolus: bool) -> tuple[spaces.Box, spaces.Box]:
     """Return the single-patient (observation, action) spaces."""
     n_obs = 3 if include_iob else 2
     observation = spaces.Box(OBS_LOW[:n_obs], OBS_HIGH[:n_obs], dtype=np.float32)
@@ -151,6 +151,9 @@ class ExercisePatientEnv(gymnasium.Env):
     """
 
     metadata = {'render_modes': []}
+    # Boxes (spaces_for), whose bounds clip observations and actions.
+    observation_space: spaces.Box
+    action_space: spaces.Box
 
     def __init__(self, patient='adult#001', minutes: int = 1440, step_min: int = 5,
                  include_iob: bool = False, bolus: bool = True, reward='risk',
@@ -184,10 +187,10 @@ class ExercisePatientEnv(gymnasium.Env):
         cgm_seed, hr_seed = (int(s) for s in rng.integers(0, 2**31 - 1, size=2))
         return patient, day, cgm_seed, hr_seed
 
-    def _observation(self, obs) -> np.ndarray:
+    def _observation(self, obs, session: PatientSession) -> np.ndarray:
         values = [obs.last_cgm_mgdl, obs.hr_bpm]
         if self.include_iob:
-            values.append(float(iob_from_state(self.loop.session.x, self._bw, self._isc0)))
+            values.append(float(iob_from_state(session.x, self._bw, self._isc0)))
         return np.clip(np.array(values, dtype=np.float32), self.observation_space.low,
                        self.observation_space.high)
 
@@ -206,10 +209,10 @@ class ExercisePatientEnv(gymnasium.Env):
         self._isc0 = float(session.x[S.ISC1] + session.x[S.ISC2])
         self._obs = self.loop.observe()
         self._bg = session.bg_mgdl
-        return self._observation(self._obs), self._info(self._obs.announced_meals_g)
+        return (self._observation(self._obs, session),
+                self._info(session, self._obs.announced_meals_g))
 
-    def _info(self, announced) -> dict:
-        s = self.loop.session
+    def _info(self, s: PatientSession, announced) -> dict:
         return {'t_min': s.minute, 'bg_mgdl': s.bg_mgdl, 'patient': s.patient.name,
                 'announced_meals_g': tuple(announced),
                 'exercising': bool(s.hr_bpm - s.patient.hr_b_bpm
@@ -227,7 +230,7 @@ class ExercisePatientEnv(gymnasium.Env):
         steps = min(self.step_min, self.minutes - s.minute)
         bg = np.empty(steps + 1)
         bg[0] = self._bg
-        announced = []
+        announced: list[float] = []
         for k in range(steps):
             self.loop.advance()
             bg[k + 1] = s.bg_mgdl
@@ -240,4 +243,5 @@ class ExercisePatientEnv(gymnasium.Env):
         truncated = s.minute >= self.minutes and not terminated
         if not math.isfinite(reward):
             raise FloatingPointError(f'reward {reward} at minute {s.minute}')
-        return self._observation(self._obs), reward, terminated, truncated, self._info(announced)
+        return (self._observation(self._obs, s), reward, terminated, truncated,
+                self._info(s, announced))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 from gymnasium.utils import seeding
+from gymnasium.spaces import Box
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -63,6 +64,9 @@ class ExercisePatientVectorEnv(VectorEnv):
     """
 
     metadata = {'autoreset_mode': AutoresetMode.NEXT_STEP, 'render_modes': []}
+    # Boxes (spaces_for), whose bounds clip observations and actions.
+    single_observation_space: Box
+    single_action_space: Box
 
     def __init__(self, num_envs: int | None = None, patients=None, minutes: int = 1440,
                  step_min: int = 5, include_iob: bool = False, bolus: bool = True,

@@ -155,7 +155,8 @@ def simulate_arm(arm: Arm, trial: TrialScenario, patients: list,
         The traces.
     """
     fraction = basal_reduction_fraction(trial)
-    inputs, hrs = [], []
+    per_patient: list[np.ndarray] = []
+    hrs = []
     for p in patients:
         scenario = replace(trial.open_loop_scenario(p.cr_g_per_u), exercise_model=exercise_model)
         u, hr, _ = build_inputs(p, scenario)
@@ -164,9 +165,9 @@ def simulate_arm(arm: Arm, trial: TrialScenario, patients: list,
             rows = slice(int(math.ceil(lo)), int(math.ceil(hi)))
             # Cut the programmed basal, not a bolus that may fall in the window.
             u[rows, U.INSULIN] -= fraction * p.basal_u_per_min
-        inputs.append(u)
+        per_patient.append(u)
         hrs.append(hr)
-    inputs = np.stack(inputs)
+    inputs = np.stack(per_patient)
     x0 = np.stack([initial_state(p) for p in patients])
     params = parameter_matrix(patients, 'paper' if exercise_model == 'none' else exercise_model)
     states, saturated = simulate_batch(x0, params, np.ascontiguousarray(inputs[:, :-1]),

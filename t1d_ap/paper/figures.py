@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -19,7 +20,8 @@ from t1d_common.units import MIN_PER_H
 BODE_W_RAD_PER_MIN = np.logspace(-4.0, 0.0, 241)
 
 
-def _figure(nrows: int, ncols: int = 1, sharex: str | bool = True):
+def _figure(nrows: int, ncols: int = 1,
+            sharex: Literal['none', 'all', 'row', 'col'] | bool = True):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -102,7 +104,7 @@ def bode_data(rows: list[TFRow], w=BODE_W_RAD_PER_MIN) -> list[tuple]:
         ``(source, patient, w rad/min, magnitude dB, phase deg)``; ``source`` is a variant key
         or ``paper``.
     """
-    out = []
+    out: list[tuple[str, str, float, float, float]] = []
     for r in rows:
         mag, ph = bode(r.K_mgdl_per_bpm, r.T_min, r.tau_min, w)
         out.extend((r.variant, r.patient, float(a), float(b), float(c))

@@ -10,6 +10,7 @@ import numpy as np
 from ap_controller.identification import identify
 from ap_controller.pem import K_BOUNDS_MGDL_PER_BPM, T_BOUNDS_MIN
 from t1d_ap.paper.arms import ArmResult
+from t1d_ap.paper.published import PAPER_TF_ACCURACY, PAPER_TF_ESTIMATES
 from t1d_ap.paper.signals import STATES_RISE_BPM
 from t1d_common.records import Bout
 from virtual_patient.beta_fit import fit_beta
@@ -126,7 +127,7 @@ def identify_population(control: ArmResult, long_result) -> list[TFRow]:
     t = control.t_min.astype(float)
     cgm_t = t[::5]  # the CGM's sample instants (every 5 min from 0)
     lt = long_result.t_min.astype(float)
-    rows = {'cgm45': [], 'bg45': [], 'bg240': []}
+    rows: dict[str, list[TFRow]] = {'cgm45': [], 'bg45': [], 'bg240': []}
     for k, name in enumerate(control.patients):
         rows['cgm45'].append(_tf_row(name, 'cgm45', identify(
             cgm_t, control.sensor_mgdl[k, ::5], t, control.hr_bpm[k])))
@@ -171,9 +172,20 @@ class BetaRow:
 
 
 def _paper_id(name: str) -> int | None:
-    group, number = name.split('#')
-    number = int(number)
+    group, number_text = name.split('#')
+    number = int(number_text)
     return number if group == 'adult' and 1 <= number <= len(PAPER_BETA_PER_BPM) else None
+
+
+def _paper_tf(pid: int | None) -> tuple[tuple[float | None, float | None, float | None],
+                                        tuple[float | None, float | None]]:
+    """Return the paper's (tau min, K, T min) and (FIT, RMSE) of its patient ``pid``.
+
+    All None for a patient the paper does not print (``pid`` None: not one of its adults).
+    """
+    if pid is None:
+        return (None, None, None), (None, None)
+    return PAPER_TF_ESTIMATES.get(pid, (None, None, None)), PAPER_TF_ACCURACY.get(pid, (None, None))
 
 
 def estimate_betas(control: ArmResult, patients: list) -> list[BetaRow]:

@@ -36,7 +36,9 @@ def render_markdown(rep: Reproduction, tables: dict) -> str:
     str
         The page.
     """
-    st = rep.states
+    st, no_exercise = rep.states, rep.no_exercise
+    # The last stage: reproduce() has computed both by now.
+    assert st is not None and no_exercise is not None, 'render after every stage has run'
     ex = st.params
     d = int(st.duration_min)
     h_end = float(st.h_bpm[d])
@@ -52,7 +54,7 @@ def render_markdown(rep: Reproduction, tables: dict) -> str:
     ctl_bg = rep.arms['control'].bg_mgdl
     med_trace = np.median(ctl_bg, axis=0)
     recover_30 = float(med_trace[min(end + 30, len(med_trace) - 1)])
-    noex = np.median(rep.no_exercise.bg_mgdl, axis=0)
+    noex = np.median(no_exercise.bg_mgdl, axis=0)
     by = _tf_by(rep.tf_rows)
     names = [x.patient for x in rep.steady]
 
@@ -100,7 +102,7 @@ def render_markdown(rep: Reproduction, tables: dict) -> str:
     bdiff_meal = (_med(sb['basal_reduction']['per_patient']['bg_meal'])
                   - _med(sb['control']['per_patient']['bg_meal']))
     gb = [x.own_gb_mgdl for x in ss]
-    lines = []
+    lines: list[str] = []
     add = lines.append
     add('# The paper reproduced in silico\n')
     add('Jaloli & Cescon, *Modeling Physical Activity Impact on Glucose Dynamics in People with '

@@ -13,9 +13,8 @@ from t1d_ap.paper.fasting import FASTING_BG_MGDL, fasting_population
 from t1d_ap.paper.figures import (
     arm_figures, bode_data, bode_figure, exercise_states_figure)
 from t1d_ap.paper.identification import (
-    _paper_id, estimate_betas, identify_population, long_step)
+    _paper_id, _paper_tf, estimate_betas, identify_population, long_step)
 from t1d_ap.paper.page import render_markdown
-from t1d_ap.paper.published import PAPER_TF_ACCURACY, PAPER_TF_ESTIMATES
 from t1d_ap.paper.results import FILES, Reproduction
 from t1d_ap.paper.signals import exercise_states
 from t1d_ap.paper.stats import fmt
@@ -162,8 +161,7 @@ def _write_outputs(rep: Reproduction, patients: list) -> None:
     tf_csv = []
     for r in rep.tf_rows:
         pid = _paper_id(r.patient)
-        ptau, pk, pt = PAPER_TF_ESTIMATES.get(pid, (None, None, None))
-        pfit, prm = PAPER_TF_ACCURACY.get(pid, (None, None))
+        (ptau, pk, pt), (pfit, prm) = _paper_tf(pid)
         tf_csv.append((r.patient, pid, r.variant, r.tau_min, r.K_mgdl_per_bpm, r.T_min, r.slope,
                        r.fit, r.rmse_mgdl, r.n, int(r.at_bound), ptau, pk, pt, pfit, prm))
     _write_csv(out / 'table_tf_estimates.csv', tf_header, tf_csv)

@@ -6,7 +6,7 @@ import csv
 from pathlib import Path
 
 from t1d_ap.paper.arms import ARM_QUANTITIES
-from t1d_ap.paper.identification import _paper_id, BetaRow, TF_VARIANTS, TFRow
+from t1d_ap.paper.identification import _paper_id, _paper_tf, BetaRow, TF_VARIANTS, TFRow
 from t1d_ap.paper.published import PAPER_TF_ACCURACY, PAPER_TF_ESTIMATES
 from t1d_ap.paper.stats import _summary, fmt, median_iqr
 from virtual_patient.exercise import ExerciseParams, PAPER_BETA_PER_BPM
@@ -73,8 +73,9 @@ def exercise_params_table(ex: ExerciseParams = ExerciseParams()):
             'tau_h': (ex.tau_h_min, 'min'), 'kappa': (ex.kappa_per_min, '1/min'),
             'tau_theta': (ex.tau_theta_min, 'min')}
     header = ('parameter', 'paper value', 'paper unit', 'our value', 'our unit')
-    rows = [(name, value, unit, ours[name][0], ours[name][1])
-            for name, value, unit in PAPER_EXERCISE_PARAMS]
+    rows: list[tuple[str, float | None, str, float, str]] = [
+        (name, value, unit, ours[name][0], ours[name][1])
+        for name, value, unit in PAPER_EXERCISE_PARAMS]
     rows += [('HR_b', None, 'not given', ex.hr_b_bpm, 'bpm'),
              ('exercise threshold (measured HR)', None, 'not given', ex.threshold_bpm, 'bpm'),
              ('floor of 1 - eps w', None, 'not given', ex.km0_factor_min, 'dimensionless')]
@@ -113,8 +114,7 @@ def tf_tables(rows: list[TFRow], names: list[str]):
         acc_head += [f'{v} FIT', f'{v} RMSE']
     for name in names:
         pid = _paper_id(name)
-        tau, K, T = PAPER_TF_ESTIMATES.get(pid, (None, None, None))
-        fit, rm = PAPER_TF_ACCURACY.get(pid, (None, None))
+        (tau, K, T), (fit, rm) = _paper_tf(pid)
         label = f'{name} ({pid})' if pid else f'{name} (-)'
         e = [label, fmt('tau', tau), fmt('K', K), fmt('T', T)]
         a = [label, fmt('fit', fit), fmt('rmse', rm)]
