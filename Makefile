@@ -39,7 +39,7 @@ demo: setup
 	    --jobs $(JOBS) --seed 1 --out $(OUT)
 
 test: setup
-	$(BIN)/python -m pytest -n 2 --timeout 600 test
+	$(BIN)/python -m pytest -n 2 --dist loadgroup --timeout 600 test
 
 bench: setup setup-peer
 	$(BIN)/python bench/bench_simulator.py --peer-python $(PEER_VENV)/bin/python

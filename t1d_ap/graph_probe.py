@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 
 import rclpy
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from t1d_ros.environment import use_localhost_discovery
@@ -50,7 +51,7 @@ class GraphProbe:
         rclpy.init(context=self._context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO,
                    args=['--ros-args', '--disable-external-lib-logs'])
-        self._node = rclpy.create_node(PROBE_NAME, context=self._context, enable_rosout=False,
+        self._node: Node | None = rclpy.create_node(PROBE_NAME, context=self._context, enable_rosout=False,
                                        start_parameter_services=False)
 
     def close(self) -> None:
@@ -59,6 +60,11 @@ class GraphProbe:
             self._node.destroy_node()
             self._node = None
             self._context.try_shutdown()
+
+    def _live_node(self) -> Node:
+        if self._node is None:
+            raise RuntimeError('the graph probe is closed')
+        return self._node
 
     def __enter__(self):
         return self
@@ -69,7 +75,7 @@ class GraphProbe:
     def nodes(self) -> list[str]:
         """Return the fully qualified names of the other nodes in the domain."""
         names = []
-        for name, namespace in self._node.get_node_names_and_namespaces():
+        for name, namespace in self._live_node().get_node_names_and_namespaces():
             if name == PROBE_NAME:
                 continue
             names.append(namespace.rstrip('/') + '/' + name)
@@ -77,13 +83,13 @@ class GraphProbe:
 
     def topics(self) -> list[str]:
         """Return the topics with an endpoint in the domain (housekeeping topics excluded)."""
-        return sorted(t for t, _ in self._node.get_topic_names_and_types()
+        return sorted(t for t, _ in self._live_node().get_topic_names_and_types()
                       if t not in HOUSEKEEPING)
 
     def endpoints(self, exclude=()) -> NodeEndpoints:
         """Return the endpoints of every node except ``exclude`` (fully qualified names)."""
         result = NodeEndpoints()
-        node = self._node
+        node = self._live_node()
         for name, namespace in node.get_node_names_and_namespaces():
             full = namespace.rstrip('/') + '/' + name
             if name == PROBE_NAME or full in exclude:

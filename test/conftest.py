@@ -39,3 +39,18 @@ _PROFILE = os.environ.get('HYPOTHESIS_PROFILE', 'ci')
 if _PROFILE not in ('ci', 'explore'):
     raise pytest.UsageError(f'HYPOTHESIS_PROFILE={_PROFILE!r}: use ci (default) or explore')
 settings.load_profile(_PROFILE)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests that share a module-scoped fixture run on one xdist worker (``--dist loadgroup``).
+
+    With plain load balancing, each worker that gets one such test builds the fixture again:
+    `t1d-ap paper` ran twice (74 s and 66 s of a worker), the Dask cluster and the trial bags too.
+    """
+    for item in items:
+        defs = getattr(item, '_fixtureinfo', None)
+        if defs is None:
+            continue
+        if any(fixturedefs[-1].scope in ('module', 'package')
+               for fixturedefs in defs.name2fixturedefs.values() if fixturedefs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
