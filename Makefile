@@ -23,6 +23,9 @@ $(STAMP): requirements/runtime.txt requirements/test.txt requirements/constraint
 	$(BIN)/python -m pip install -q --disable-pip-version-check \
 	    -r requirements/runtime.txt -r requirements/test.txt -c requirements/constraints.txt
 	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	# Compile the model's numba kernels into their on-disk cache once (about 40 s cold), as pip
+	# compiles .pyc: otherwise every first process (a node, a test worker) compiles them again.
+	$(BIN)/python -m virtual_patient.model
 	touch $(STAMP)
 
 # simglucose is the validation peer; it lives in its own venv (it pins an old gym) and is only

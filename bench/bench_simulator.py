@@ -4,10 +4,12 @@ Scenario: 24 h, meals 50 g at 07:00, 70 g at 12:00, 60 g at 18:00 (1-min meals, 
 at the meal minute), one exercise bout of 45 min at +50 bpm from 16:00 (absent for simglucose,
 which has no exercise model). Prints medians over repeats and ratios measured in the same run.
 
-Each size runs today's kernel (``simulate_batch``, RK4 with ``DEFAULT_SUBSTEPS`` sub-steps) and
-the baseline kept from before issue 13 (``simulate_batch_v1``, RK4 with 4 sub-steps, the
-Python side built per patient), alternating call by call so that both see the same load;
-``--kernel v1`` or ``--kernel current`` times one of them alone.
+Each size runs today's kernel (``simulate_batch``, RK4 with ``DEFAULT_SUBSTEPS`` sub-steps,
+patients side by side in SIMD blocks), the first round of issue 13 (``r1``: the scalar in-place
+RK4-2 step, ``virtual_patient/model.py`` of ``--r1-rev`` taken from git and run through the
+same ``simulate``) and the baseline kept from before issue 13 (``simulate_batch_v1``, RK4 with 4
+sub-steps, the Python side built per patient), alternating call by call so that all see the
+same load; ``--kernel`` times one of them alone.
 
 Usage::
 
@@ -18,7 +20,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -32,7 +37,11 @@ from virtual_patient import model, simulator
 from virtual_patient.params import get_patient, patient_names
 from virtual_patient.simulator import Scenario, simulate
 
-KERNELS = ('current', 'v1')
+KERNELS = ('current', 'r1', 'v1')
+#: The commit whose model.py has the first-round kernel of issue 13 (the scalar RK4-2 step).
+R1_REV = '0f2dbba2543d33dd3a8d3a65c404680309dc23eb'
+ROOT = Path(__file__).resolve().parents[1]
+_r1 = {}
 
 MEALS = ((420, 50.0), (720, 70.0), (1080, 60.0))
 
@@ -59,9 +68,43 @@ def simulate_v1(names, scenario: Scenario) -> np.ndarray:
     return model.plasma_glucose_mgdl(states, params[:, None, :])
 
 
+def load_r1(rev: str = R1_REV):
+    """Return model.py of git revision ``rev`` as a module (kept in /tmp so numba caches it)."""
+    if rev not in _r1:
+        text = subprocess.run(['git', 'show', f'{rev}:virtual_patient/model.py'], cwd=ROOT,
+                              check=True, capture_output=True, text=True).stdout
+        folder = Path(os.environ.get('TMPDIR', '/tmp')) / 't1d_bench_kernels'
+        folder.mkdir(exist_ok=True)
+        path = folder / f'model_{rev[:12]}.py'
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+        spec = importlib.util.spec_from_file_location(f'model_{rev[:12]}', path)
+        module = importlib.util.module_from_spec(spec)
+        # Registered before it runs, so numba's disk cache can find it again (else it records
+        # the functions of an unnamed module and fails to load them in the next run).
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
+        _r1[rev] = module
+    return _r1[rev]
+
+
+@contextlib.contextmanager
+def _kernel_of(module):
+    """Run ``simulate`` with another model module's ``simulate_batch``."""
+    kept = simulator.simulate_batch
+    simulator.simulate_batch = module.simulate_batch
+    try:
+        yield
+    finally:
+        simulator.simulate_batch = kept
+
+
 def _call(kernel: str, names, scenario: Scenario):
     if kernel == 'v1':
         return simulate_v1(names, scenario)
+    if kernel == 'r1':
+        with _kernel_of(load_r1()):
+            return simulate(names, scenario, sensor_noise=False).bg_mgdl
     return simulate(names, scenario, sensor_noise=False).bg_mgdl
 
 
@@ -95,8 +138,8 @@ def time_ours(n_patients: int, repeat: int, kernels=KERNELS) -> dict:
                        'patient_days_per_s': n_patients / median,
                        'median_cpu_s': statistics.median(cpu[kernel]), 'calls_s': wall[kernel],
                        'max_abs_dbg_mgdl': float(np.max(np.abs(bg[kernel] - bg[kernels[0]])))}
-    if len(kernels) == 2:
-        row['speedup'] = row[kernels[1]]['median_s'] / row[kernels[0]]['median_s']
+    for kernel in kernels[1:]:
+        row[f'speedup_vs_{kernel}'] = row[kernel]['median_s'] / row[kernels[0]]['median_s']
     return row
 
 
@@ -116,8 +159,11 @@ def main(argv=None) -> int:
     p.add_argument('--repeat', type=int, default=7)
     p.add_argument('--sizes', default='1,10,100,1000',
                    help='comma-separated batch sizes (default 1,10,100,1000)')
-    p.add_argument('--kernel', choices=KERNELS + ('both',), default='both',
-                   help='time today\'s kernel, the v1 baseline, or both alternating')
+    p.add_argument('--kernel', choices=KERNELS + ('all',), default='all',
+                   help='time one kernel, or all of them alternating (default)')
+    p.add_argument('--r1-rev', default=R1_REV,
+                   help='git revision whose model.py is the r1 kernel (default: issue 13, '
+                        'round 1)')
     args = p.parse_args(argv)
     try:
         sizes = [int(v) for v in args.sizes.split(',')]
@@ -127,11 +173,20 @@ def main(argv=None) -> int:
         print(f'bench_simulator: --sizes must be whole numbers >= 1 and --repeat >= 1, got '
               f'{args.sizes!r} / {args.repeat}', file=sys.stderr)
         return 2
-    kernels = KERNELS if args.kernel == 'both' else (args.kernel,)
+    kernels = KERNELS if args.kernel == 'all' else (args.kernel,)
+    if 'r1' in kernels:
+        try:
+            load_r1(args.r1_rev)
+            _r1[R1_REV] = _r1[args.r1_rev]
+        except (OSError, subprocess.CalledProcessError) as exc:
+            print(f'bench_simulator: cannot read the r1 kernel from git ({args.r1_rev}): '
+                  f'{exc}; timing without it', file=sys.stderr)
+            kernels = tuple(k for k in kernels if k != 'r1')
     rows = [time_ours(n, args.repeat if n < 1000 else min(args.repeat, 3), kernels)
             for n in sizes]
     print(f'batch simulator, 24 h, 3 meals + 1 exercise bout (median of repeats); current: '
-          f'RK4-{model.DEFAULT_SUBSTEPS}, v1: RK4-4')
+          f'RK4-{model.DEFAULT_SUBSTEPS} in blocks of {model.LANES}, r1: scalar RK4-2, '
+          f'v1: RK4-4; load average {os.getloadavg()[0]:.1f} at the end')
     print(f'{"patients":>9} {"kernel":>8} {"call s":>9} {"ms / patient-day":>17} '
           f'{"patient-days/s":>15} {"cpu s":>8} {"max |dBG|":>10}')
     for r in rows:
@@ -141,8 +196,9 @@ def main(argv=None) -> int:
                   f'{1000 * k["median_s_per_patient_day"]:>17.3f} '
                   f'{k["patient_days_per_s"]:>15,.0f} {k["median_cpu_s"]:>8.3f} '
                   f'{k["max_abs_dbg_mgdl"]:>10.4f}')
-        if 'speedup' in r:
-            print(f'{r["patients"]:>9} current / v1: {r["speedup"]:.2f}x faster')
+        for kernel in kernels[1:]:
+            print(f'{r["patients"]:>9} {kernels[0]} vs {kernel}: '
+                  f'{r[f"speedup_vs_{kernel}"]:.2f}x faster')
     result = {'ours': rows}
     if args.peer_python and 10 in sizes:
         peer = time_peer(args.peer_python, args.peer_patients)

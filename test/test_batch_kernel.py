@@ -1,12 +1,16 @@
-"""The batch kernel of issue 13 against the one before it: same right-hand side, fewer sub-steps.
+"""The batch kernel of issue 13 against the one before it: same equations, fewer sub-steps.
 
 Reference: RK4 with 4 sub-steps a minute, the integration before issue 13. The kept baseline
-``advance_v1`` is compared with today's step at 4 sub-steps (the same arithmetic, reorganised);
-then today's default (``DEFAULT_SUBSTEPS``) is held to <= 0.1 mg/dL of 4 sub-steps on the
-validation scenarios, and 16 sub-steps give the error estimate of both against a finer solve.
+``advance_v1`` is compared with today's step at 4 sub-steps (the same equations, reorganised in
+SIMD blocks, tanh by arithmetic); then today's default (``DEFAULT_SUBSTEPS``) is held to
+<= 0.1 mg/dL of 4 sub-steps on the validation scenarios, and 16 sub-steps give the error
+estimate of both against a finer solve. The blocks: patients of both exercise models mixed in
+one batch, in a number that does not fill the last block, each get what stepping them alone
+through the session's :func:`advance` gives.
 """
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +18,8 @@ import pytest
 
 from t1d_common.records import Bout, Dose, Meal
 from virtual_patient.model import (
-    advance, advance_v1, DEFAULT_SUBSTEPS, initial_state, parameter_matrix)
+    advance, advance_v1, DEFAULT_SUBSTEPS, fast_tanh, initial_state, LANES, parameter_matrix,
+    plasma_glucose_mgdl, simulate_batch)
 from virtual_patient.params import get_patient, patient_names
 from virtual_patient.sensor import CGM, SensorParams
 from virtual_patient.simulator import build_inputs, Scenario, simulate
@@ -62,6 +67,42 @@ def test_the_step_at_4_substeps_is_the_v1_integration(model):
         worst = max(worst, float(np.max(np.abs(x - x1))))
     assert worst < 1e-9
     assert np.ptp(u[:, 2]) > 0  # the heart rate moved: the exercise signals were exercised
+
+
+def test_fast_tanh_is_tanh_to_rounding_and_exactly_one_in_saturation():
+    """Gastric emptying's arithmetic tanh: <= 1e-15 from tanh, +-1 past 19.1, NaN kept."""
+    x = np.concatenate([np.linspace(-40.0, 40.0, 20001), [-1e-300, 0.0, 1e-12, 19.1, 250.0]])
+    got = np.array([fast_tanh(v) for v in x])
+    assert np.max(np.abs(got - np.tanh(x))) <= 1e-15
+    small = (np.abs(x) < 1.0) & (x != 0.0)
+    assert np.max(np.abs(got[small] / np.tanh(x[small]) - 1.0)) <= 2e-15  # relative near 0
+    assert np.all(got[np.abs(x) >= 19.1] == np.sign(x[np.abs(x) >= 19.1]))
+    assert fast_tanh(0.0) == 0.0
+    assert math.isnan(fast_tanh(math.nan))
+
+
+def test_mixed_models_in_partial_blocks_equal_each_patient_stepped_alone():
+    """Bench and paper patients interleaved, 2 LANES + 3 of them: every row is advance()'s."""
+    scenario = Scenario(exercise_model='bench', **MIXED)
+    names = [ALL[i % len(ALL)] for i in range(2 * LANES + 3)]
+    patients = [get_patient(n) for n in names]
+    models = ['paper' if k % 3 == 1 else 'bench' for k in range(len(names))]
+    params = np.stack([parameter_matrix([p], m)[0] for p, m in zip(patients, models)])
+    inputs = np.stack([build_inputs(p, scenario)[0] for p in patients])[:, :200]
+    x0 = np.stack([initial_state(p) for p in patients])
+    states, saturated = simulate_batch(x0, params, np.ascontiguousarray(inputs[:, :-1]),
+                                       DEFAULT_SUBSTEPS)
+    for k in range(len(names)):
+        x = x0[k]
+        sat = 0.0
+        for t in range(inputs.shape[1] - 1):
+            x, s = advance(x, params[k], inputs[k, t], 1.0, DEFAULT_SUBSTEPS)
+            sat += s
+            np.testing.assert_array_equal(states[k, t + 1], x, err_msg=f'{names[k]} t={t}')
+        assert saturated[k] == sat
+    assert len(set(models)) == 2 and len(names) % LANES
+    assert np.ptp(inputs[:, :, 2]) > 0 and np.ptp(plasma_glucose_mgdl(
+        states, params[:, None, :])) > 10  # exercise and glucose moved in these 200 minutes
 
 
 @pytest.mark.parametrize('model', ['bench', 'paper'])
