@@ -9,7 +9,10 @@ timed from start to exit (the report and plots included):
 ``--baseline DIR`` (repeatable) runs the same commands in another tree of this project too (for
 example ``git archive HEAD | tar -x -C DIR``: the code before a change), alternating the trees
 run by run, so all see the same load on a shared machine; the figures to compare are the
-medians and their ratios to the first tree. Besides wall time each run reports the CPU time
+medians and their ratios to the first tree. ``--single-process`` runs each tree's commands with
+``--single-process`` as well (our nodes in one process, :mod:`t1d_ap.single_process`), alternated
+with the four-process ones, so the ratio of the two modes comes from the same load. Besides wall
+time each run reports the CPU time
 of all its processes (user + sys, from the children's rusage) and, from the logs, its phases:
 start-up (command to the patient node up), graph wait (to "time starts"), simulated time (to
 "done"), teardown (to the recorder's bag closed) and report (to the exit: metrics, plots).
@@ -17,6 +20,7 @@ start-up (command to the patient node up), graph wait (to "time starts"), simula
 Usage::
 
     .venv/bin/python bench/bench_trial.py [--repeat 5] [--baseline DIR] [--skip-population]
+        [--single-process]
 """
 
 from __future__ import annotations
@@ -61,16 +65,23 @@ def run_command(tree: Path, patients: str, jobs: int = 1, extra=()) -> dict:
                                + (failures.read_text() if failures.exists() else ''))
         result = {'wall_s': wall, 'cpu_s': _cpu_children() - cpu}
         logs = sorted(Path(out).glob('*/logs/virtual_patient.log'))
+        single = sorted(Path(out).glob('*/logs/nodes.log'))   # --single-process: one log
         if len(logs) == 1:
             result.update(_phases(logs[0], logs[0].with_name('recorder.log'), start_epoch,
                                   start_epoch + wall))
+        elif len(single) == 1:
+            result.update(_phases(single[0], None, start_epoch, start_epoch + wall))
     return result
 
 
-def _phases(log: Path, recorder_log: Path, start: float, end: float) -> dict:
-    """Return the phases of one trial from the patient's and recorder's log stamps (epoch s)."""
+def _phases(log: Path, recorder_log: Path | None, start: float, end: float) -> dict:
+    """Return the phases of one trial from the patient's and recorder's log stamps (epoch s).
+
+    ``recorder_log`` None: ``log`` has both (a single-process trial).
+    """
     stamps = {}
-    text = log.read_text() + (recorder_log.read_text() if recorder_log.exists() else '')
+    text = log.read_text() + (recorder_log.read_text() if recorder_log is not None
+                              and recorder_log.exists() else '')
     for line in text.splitlines():
         m = _STAMP.match(line)
         if not m:
@@ -137,12 +148,17 @@ def main(argv=None) -> int:
     p.add_argument('--skip-current', action='store_true',
                    help='only the --baseline trees (this tree may hold unfinished work)')
     p.add_argument('--patient', default='adult#004')
+    p.add_argument('--single-process', action='store_true',
+                   help='each tree also with --single-process (alternated; "NAME single")')
     args = p.parse_args(argv)
-    cases = {}
-    for tree in args.baseline:
-        cases[tree.resolve().name] = (tree.resolve(), ())
+    trees = {tree.resolve().name: tree.resolve() for tree in args.baseline}
     if not args.skip_current:
-        cases['current'] = (ROOT, ())
+        trees['current'] = ROOT
+    cases = {}
+    for name, tree in trees.items():
+        cases[name] = (tree, ())
+        if args.single_process:
+            cases[f'{name} single'] = (tree, ('--single-process',))
     # Warm-up: numba's cache and the page cache, once per tree, not timed. A changed model
     # compiles in the first trial (tens of seconds on a loaded machine: it can trip the
     # trial's 30-s stall limit), so a failed warm-up is said and tried once more.
@@ -159,9 +175,11 @@ def main(argv=None) -> int:
            f'(load average {uptime[0]:.1f} at start):', day)
     result = {'one_day': day, 'load_average': uptime}
     if not args.skip_population:
+        uptime = os.getloadavg()
         pop = compare(cases, 'adults', 2, args.population_repeat)
-        _print('10 adults x 24 h, --jobs 2:', pop)
+        _print(f'10 adults x 24 h, --jobs 2 (load average {uptime[0]:.1f} at start):', pop)
         result['population'] = pop
+        result['population_load_average'] = uptime
     print(json.dumps(result))
     return 0
 

@@ -44,7 +44,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
-    Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
+    Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
@@ -181,7 +181,7 @@ class Recorder(Node):
         single-process trial, whose executor rounds would cost more than the takes), from the
         thread that publishes ``/clock``, so no /clock comes while a poll takes the queues.
         """
-        self._writer = None
+        self._writer: Writer | None = None
         self._held = HeldGroup() if held else None
         self._stopping = False
         self._next_flush = 0.0
@@ -218,10 +218,11 @@ class Recorder(Node):
         best_effort = {self.resolve_topic_name(name) for name in best_effort if name}
         self._topics = self._resolve(entries)
         try:
-            self._writer = Writer(bag_path, version=9, storage_plugin=STORAGES[storage])
+            self._writer = writer = Writer(bag_path, version=9,
+                                           storage_plugin=STORAGES[storage])
         except WriterError as exc:  # the bag exists already: never overwrite one
             raise ValueError(str(exc)) from None
-        self._connections = {}
+        self._connections: dict[str, Connection] = {}
         self._counts = dict.fromkeys(self._topics, 0)
         self._marks = ClockMarks()
         clocks = [topic for topic, msgtype in self._topics.items() if msgtype == CLOCK_TYPE]
@@ -240,18 +241,18 @@ class Recorder(Node):
         # Opened last: a signal during the set-up leaves no half-written bag behind. Nothing
         # is lost meanwhile: callbacks run only once the node spins.
         try:
-            self._writer.open()
+            writer.open()
         except WriterError as exc:
             raise ValueError(str(exc)) from None
-        self._writer.set_custom_data('t1d_ap.namespace', self.get_namespace())
-        self._lock_storage()
+        writer.set_custom_data('t1d_ap.namespace', self.get_namespace())
+        self._lock_storage(writer)
         self.flush()  # the MCAP header on disk now: a bag killed before any message is not empty
         self.get_logger().info(f'recording {len(self._subs)} topics to {bag_path} '
                                f'({storage}, sim time {self._sim_time})')
 
     def _resolve(self, entries) -> dict[str, str]:
         """Return {fully qualified topic: msgtype}, checking each type is known to rosbags."""
-        topics = {}
+        topics: dict[str, str] = {}
         for entry in entries:
             name, msgtype = parse_topic(entry)
             if msgtype not in self._typestore.fielddefs:
@@ -267,9 +268,19 @@ class Recorder(Node):
         qos = SENSOR_INPUT if best_effort else RELIABLE
         qos = QoSProfile(history=qos.history, depth=DEPTH, reliability=qos.reliability,
                          durability=qos.durability)
+
+        def on_message(data: bytes, info: dict) -> None:
+            self._on_message(topic, data, info)
+        # rclpy annotates the callback as taking the message only, yet passes a callback of two
+        # parameters the message info as well (Subscription.CallbackType.WithMessageInfo).
         return self.create_subscription(message_class(msgtype), topic,
-                                        lambda data, info: self._on_message(topic, data, info),
+                                        on_message,  # type: ignore[arg-type]
                                         qos, raw=True, callback_group=self._held)
+
+    def _open_writer(self) -> Writer:
+        if self._writer is None:
+            raise RuntimeError(f'the bag {self._bag_path} is closed')
+        return self._writer
 
     def _connection(self, topic: str):
         """Return the bag connection of ``topic``, adding it on first use.
@@ -284,9 +295,9 @@ class Recorder(Node):
                            for info in self.get_publishers_info_by_topic(topic)]
             except Exception:  # noqa: BLE001  (graph gone after shutdown: QoS is optional)
                 offered = []
-            conn = self._writer.add_connection(topic, self._topics[topic],
-                                               typestore=self._typestore,
-                                               offered_qos_profiles=offered)
+            conn = self._open_writer().add_connection(topic, self._topics[topic],
+                                                      typestore=self._typestore,
+                                                      offered_qos_profiles=offered)
             self._connections[topic] = conn
         return conn
 
@@ -304,12 +315,18 @@ class Recorder(Node):
             return sim_ns
         # The node's now() is no use for a message that waited in a queue: the time source
         # (depth 1, served first) has already moved on to the newest /clock.
-        sim_ns = self._marks.at(info.get('source_timestamp', 0))
-        return self.get_clock().now().nanoseconds if sim_ns is None else sim_ns
+        marked_ns = self._marks.at(info.get('source_timestamp', 0))
+        if marked_ns is None and self._held is not None and info.get('source_timestamp'):
+            # Held: recording since before anything was sent, so a message sent before the
+            # first /clock was sent at sim time 0; the node's clock, served by the executor
+            # while this message waited for a poll, may have moved on since.
+            return 0
+        return self.get_clock().now().nanoseconds if marked_ns is None else marked_ns
 
     def _record(self, topic: str, data: bytes, info: dict):
         """Write one received message (raw CDR bytes) to the bag."""
-        self._writer.write(self._connection(topic), self._stamp_ns(topic, data, info), data)
+        self._open_writer().write(self._connection(topic), self._stamp_ns(topic, data, info),
+                                  data)
         self._counts[topic] += 1
 
     def _on_message(self, topic: str, data: bytes, info: dict):
@@ -419,12 +436,12 @@ class Recorder(Node):
         """Record what is queued on every subscription (at most a queue each); return how many."""
         return sum(self._take_queued(topic) for topic in self._subs)
 
-    def _lock_storage(self):
+    def _lock_storage(self, writer: Writer):
         """Hold an exclusive lock on the MCAP while writing it (released when the process ends).
 
         Readers that find an unfinished MCAP test it to tell a live recording from a dead one.
         """
-        storage = self._writer.storage
+        storage = writer.storage
         if isinstance(storage, McapWriter):
             try:
                 fcntl.flock(storage.bio.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

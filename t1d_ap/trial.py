@@ -6,7 +6,8 @@ the patient) until the graph is complete, and supervises: the patient finishing 
 any child dying first fails it with its log tail; simulated time that stops advancing, or a
 trial that outlasts a limit scaled by its duration, fails it; a stop request (SIGINT/SIGTERM of
 the orchestrator) stops every child within the grace period with the bag closed. Shared-memory
-files of dead processes are cleaned before and after.
+files of dead processes are cleaned before and after. ``single_process``: our nodes in one process
+instead, supervised the same way (:mod:`t1d_ap.single_process`).
 
 The graph contract (which topic needs how many publishers and subscribers before time starts)
 is derived, not written down: from the endpoint tables of our own nodes below, and from what the

@@ -16,9 +16,12 @@ import json
 import shlex
 import signal
 import sys
+import threading
 from concurrent.futures import as_completed, ThreadPoolExecutor
 from pathlib import Path
 
+#: How often the report warm-up looks for the first trial's progress file, s.
+WARM_UP_POLL_S = 0.05
 HELP = ('run a scenario through the ROS 2 nodes (a process per node, or one: --single-process), '
         'record, report')
 
@@ -122,9 +125,11 @@ def _run_all(args, scenario, speed, patients, out: Path) -> int:
     """Run the trials into a held output directory without earlier outputs; report."""
     from tqdm import tqdm
 
-    from t1d_ap import report
     from t1d_ap.trial import run_trial, STOP, TrialFailed
     received = []
+    finished = threading.Event()
+    threading.Thread(target=_warm_up_report, args=(out, patients, finished), daemon=True,
+                     name='report warm-up').start()
 
     def on_signal(signum, _frame):
         received.append(signum)
@@ -143,6 +148,7 @@ def _run_all(args, scenario, speed, patients, out: Path) -> int:
                 name = futures[future]
                 try:
                     trial = future.result()
+                    from t1d_ap import report
                     for reason in trial.skipped_domains:
                         bar.write(f't1d-ap trial: {name}: skipped {reason}')
                     results[name] = report.trial_report(trial, scenario)
@@ -151,9 +157,30 @@ def _run_all(args, scenario, speed, patients, out: Path) -> int:
                     bar.write(f't1d-ap trial: {name}: {exc}')
                 bar.update(1)
     finally:
+        finished.set()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return _finish(out, scenario, results, failures, received)
+
+
+def _warm_up_report(out: Path, patients, finished) -> None:
+    """Import the report's modules (matplotlib, the bag reader) once a trial's time starts.
+
+    The nodes' start-up keeps both cores busy and the orchestrator waits during simulated time:
+    then, not before, this thread imports what the first report needs, about a second off the
+    end of a trial. It watches the patients' progress files (written from the first minute);
+    it gives up when ``finished`` is set first.
+    """
+    from t1d_ap.trial import _patient_slug
+    progress = [out / _patient_slug(p) / 'progress' for p in patients]
+    while not any(p.exists() for p in progress):
+        if finished.wait(WARM_UP_POLL_S):
+            return
+    try:
+        from t1d_ap import report
+        report.warm_up()
+    except Exception:  # noqa: BLE001  (the report's own import, later, says what is wrong)
+        return
 
 
 def _finish(out: Path, scenario, results: dict, failures: dict, received: list) -> int:
