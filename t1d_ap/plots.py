@@ -24,7 +24,6 @@ yellow line, a meal a dashed purple line.
 from __future__ import annotations
 
 import os
-import warnings
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -250,12 +249,36 @@ def trial_figure(path, t_min, bg, cgm, hr, insulin_u_per_h, events: dict | None 
     return _save(fig, path)
 
 
+def nan_percentiles(x, q, axis: int = 0):
+    """Return ``np.nanpercentile(x, q, axis=axis)``, value for value, in a few vectorised calls.
+
+    numpy's nanpercentile along an axis runs a 1-D percentile per column (1,441 calls for one
+    day, most of a population figure's time); here the columns are sorted once (NaN last) and
+    the columns with the same number of values go through one vectorised ``np.percentile`` on
+    those values: the same order statistics and the same interpolation, so the same numbers.
+    A column without values gives NaN (no warning).
+    """
+    x = np.moveaxis(np.asarray(x, dtype=float), axis, 0)
+    q = np.asarray(q, dtype=float)
+    rest = x.shape[1:]
+    x = x.reshape(x.shape[0], -1)
+    out = np.full((q.size, x.shape[1]), np.nan)
+    if x.shape[0]:
+        ordered = np.sort(x, axis=0)
+        counts = np.sum(~np.isnan(x), axis=0)
+        for n in np.unique(counts[counts > 0]):
+            columns = counts == n
+            out[:, columns] = np.percentile(ordered[:n][:, columns], q.ravel(), axis=0)
+    return out.reshape(q.shape + rest)
+
+
 def _band(traces):
-    """Median, 25th and 75th percentiles over patients (axis 0), NaN-aware."""
-    with warnings.catch_warnings():
-        # An all-NaN minute gives NaN (a gap in the line), which is what we want.
-        warnings.simplefilter('ignore', RuntimeWarning)
-        q25, med, q75 = np.nanpercentile(traces, [25, 50, 75], axis=0)
+    """Median, 25th and 75th percentiles over patients (axis 0), NaN-aware.
+
+    An all-NaN minute gives NaN (a gap in the line), which is what we want.
+    """
+    with np.errstate(invalid='ignore'):   # inf - inf between two infinite samples: NaN
+        q25, med, q75 = nan_percentiles(traces, [25, 50, 75], axis=0)
     return med, q25, q75
 
 

@@ -252,6 +252,15 @@ def bag_report(bag_path, out_dir, title: str, exercise_windows=None, meals=(),
     return metrics
 
 
+def warm_up() -> None:
+    """Import what writing a report draws with (matplotlib's Agg canvas) ahead of the report.
+
+    The orchestrator calls it in a thread while its trials run (:mod:`t1d_ap.trial_cmd`);
+    importing this module has already loaded the bag reader.
+    """
+    import t1d_ap.plots  # noqa: F401  (loading matplotlib is the point)
+
+
 def controller_name(run, scenario) -> str:
     """Return the name of a trial's controller: the external command, or ours with its settings.
 
