@@ -51,8 +51,9 @@ class GraphProbe:
         rclpy.init(context=self._context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO,
                    args=['--ros-args', '--disable-external-lib-logs'])
-        self._node: Node | None = rclpy.create_node(PROBE_NAME, context=self._context, enable_rosout=False,
-                                       start_parameter_services=False)
+        self._node: Node | None = rclpy.create_node(
+            PROBE_NAME, context=self._context, enable_rosout=False,
+            start_parameter_services=False)
 
     def close(self) -> None:
         """Leave the domain."""

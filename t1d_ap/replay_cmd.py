@@ -117,13 +117,15 @@ def run(args) -> int:
         # Our own handlers, not rclpy's (which would shut the context down under the loop):
         # a signal asks the player to stop after the message in hand, so the counts printed
         # are exactly what went out.
-        state = {'node': None, 'signal': None}
+        node: Replay | None = None
+        caught: int | None = None  # the signal that stopped the player
 
         def stop(signum, frame):
-            state['signal'] = signum
-            if state['node'] is None:
+            nonlocal caught
+            caught = signum
+            if node is None:
                 raise KeyboardInterrupt
-            state['node'].request_stop()
+            node.request_stop()
         rclpy.init(args=['t1d-ap-replay', '--ros-args', *args.ros_args],
                    signal_handler_options=SignalHandlerOptions.NO)
         previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -132,10 +134,10 @@ def run(args) -> int:
                    disable=True if args.no_progress else None, desc='replay')
         start = time.monotonic()
         try:
-            state['node'] = Replay(plan, options)
-            state['node'].wait_until_ready()
+            node = Replay(plan, options)
+            node.wait_until_ready()
             start = time.monotonic()
-            state['node'].play(progress=bar.update)
+            node.play(progress=bar.update)
         except KeyboardInterrupt:  # a signal while the node was being created
             pass
         except ReplayError as exc:
@@ -145,9 +147,9 @@ def run(args) -> int:
             bar.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-            if state['node'] is not None:
-                _summary(state['node'], time.monotonic() - start, state['signal'] is not None)
-                state['node'].destroy_node()
+            if node is not None:
+                _summary(node, time.monotonic() - start, caught is not None)
+                node.destroy_node()
             rclpy.try_shutdown()
     return status
 

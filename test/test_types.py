@@ -1,5 +1,6 @@
 """Static types: mypy checks the ROS-free cores (its settings: setup.cfg ``[mypy]``)."""
 
+import configparser
 import os
 import subprocess
 import sys
@@ -19,3 +20,12 @@ def test_cores_type_check():
                           capture_output=True, text=True, timeout=540)
     assert done.returncode == 0, done.stdout + done.stderr
     assert 'Success: no issues found' in done.stdout
+
+
+def test_no_module_exempt():
+    """No section of setup.cfg silences a checked module's errors (``ignore_errors``)."""
+    config = configparser.ConfigParser()
+    config.read(ROOT / 'setup.cfg')
+    exempt = [name for name in config.sections() if name.startswith('mypy')
+              and config.getboolean(name, 'ignore_errors', fallback=False)]
+    assert exempt == []

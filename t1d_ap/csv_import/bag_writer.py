@@ -7,14 +7,10 @@ import shutil
 import struct
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from t1d_ap.csv_import.reading import CsvImport
 from t1d_ap.csv_import.samples import CsvImportError, Samples
 from t1d_ap.csv_import.times import iso_utc, NS_MAX
-
-if TYPE_CHECKING:  # imported where used: rosbags is slow to import
-    from rosbags.rosbag2 import Writer
 
 _PACK_DOUBLE = struct.Struct('<d').pack
 #: CDR encapsulation header (little endian) of a std_msgs/msg/Float64, before its 8 bytes.

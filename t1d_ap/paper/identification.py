@@ -185,7 +185,8 @@ def _paper_tf(pid: int | None) -> tuple[tuple[float | None, float | None, float 
     """
     if pid is None:
         return (None, None, None), (None, None)
-    return PAPER_TF_ESTIMATES.get(pid, (None, None, None)), PAPER_TF_ACCURACY.get(pid, (None, None))
+    return (PAPER_TF_ESTIMATES.get(pid, (None, None, None)),
+            PAPER_TF_ACCURACY.get(pid, (None, None)))
 
 
 def estimate_betas(control: ArmResult, patients: list) -> list[BetaRow]:

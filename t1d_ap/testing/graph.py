@@ -34,9 +34,10 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray  # noqa: E402
 
 from t1d_ap.closed_loop import Action, as_scenario, Observation  # noqa: E402
 from t1d_ap.processes import (  # noqa: E402
-    Child, child_environment, clean_shared_memory, DomainReservation, node_argv, stop_all)
+    child_environment, clean_shared_memory, DomainReservation, node_argv)
 from t1d_ap.recorder import ClockMarks  # noqa: E402
 from t1d_ap.scenario import TrialScenario  # noqa: E402
+from t1d_ap.testing.processes import Proc, stop_all  # noqa: E402
 from t1d_ap.trial import node_parameters  # noqa: E402
 from t1d_ros.qos import RELIABLE, RELIABLE_INPUT  # noqa: E402
 from virtual_patient.params import get_patient  # noqa: E402
@@ -138,7 +139,7 @@ class PatientGraph:
         self._announce_minutes = sorted(max(m.t_min - m.announce_lead_min, 0) for m in sc.meals
                                         if m.grams > 0)
         self._answer_error = None
-        self.children: list[Child] = []
+        self.children: list[Proc] = []
         self._domain = None
         self._ctx = self.node = self.executor = None
         self._started = self._closed = False
@@ -194,15 +195,14 @@ class PatientGraph:
             modules.insert(0, ('ap_controller', 'ap_controller.node', []))
         if self.with_recorder:
             modules.insert(0, ('recorder', 't1d_ap.recorder', []))
-        self.children = [Child(name, node_argv(module, params_file, extra),
-                               log_dir / f'{name}.log') for name, module, extra in modules]
         clean_shared_memory()
         self._domain = DomainReservation()
         try:
             self._start_test_node()
             env = child_environment(self._domain.domain_id, log_dir / 'ros')
-            for child in self.children:
-                child.start(env)
+            for name, module, extra in modules:
+                self.children.append(Proc(name, node_argv(module, params_file, extra), env,
+                                          log_dir))
             self._wait_held_at_zero()
         except BaseException:
             self.close()
