@@ -54,3 +54,15 @@ def pytest_collection_modifyitems(config, items):
         if any(fixturedefs[-1].scope in ('module', 'package')
                for fixturedefs in defs.name2fixturedefs.values() if fixturedefs):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
+@pytest.fixture
+def procs(tmp_path, ros_domain):
+    """Start processes in this test's reserved domain; every one is stopped at the end.
+
+    A :class:`t1d_ap.testing.processes.Processes`: ``procs.start(name, argv)``, ``procs.env``
+    (the children's environment), logs in ``tmp_path``.
+    """
+    from t1d_ap.testing.processes import Processes
+    with Processes(ros_domain, tmp_path) as group:
+        yield group

@@ -1,8 +1,9 @@
 """Bags whose recorder was killed, cut or damaged bags, broken metadata: read, repaired, refused.
 
-The SIGKILL test runs the real recorder and a real publisher as processes over DDS; the other
-tests cut and damage bags written by rosbags the way the recorder writes them (a chunk closed
-and flushed every few messages), and check the repair against the independent ``mcap`` reader.
+The SIGKILL tests run the real recorder and a real publisher (test/scripts) as processes over
+DDS; the other tests cut and damage bags written by rosbags the way the recorder writes them (a
+chunk closed and flushed every few messages), and check the repair against the independent
+``mcap`` reader.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from rosbags.typesys import get_typestore, Stores
 from t1d_ap import cli
 from t1d_ap.bag import (
     BagError, find_topic, inspect_bag, open_bag, read_trial_bag, repair_bag)
+from t1d_ap.testing.processes import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -34,55 +36,7 @@ T1D_AP = VENV_BIN / 't1d-ap'
 NS = '/t'
 STORE = get_typestore(Stores.ROS2_JAZZY)
 FLOAT64 = 'std_msgs/msg/Float64'
-
-#: Publishes /t/insulin/basal_rate = k / 1000 (k = 0, 1, ...) at RATE msgs/s in bursts of 10,
-#: and one /t/bg per burst (a glucose the report can use); after each burst, once the recorder
-#: has acknowledged it, appends "k wall_ns" (k messages confirmed) to the log. Runs until killed,
-#: or until an acknowledgement fails to come. argv: log path, rate. The replay's Fast DDS profile
-#: makes acknowledgements take milliseconds, not the default 3 s heartbeat.
-PUBLISHER = '''
-import sys, time
-from t1d_ap.replay.dds_profile import use_fast_heartbeat
-use_fast_heartbeat()
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import QoSProfile
-from std_msgs.msg import Float64
-
-log_path, rate = sys.argv[1], float(sys.argv[2])
-rclpy.init()
-node = rclpy.create_node('killed_recorder_feed', namespace='/t')
-pub = node.create_publisher(Float64, 'insulin/basal_rate', QoSProfile(depth=1000))
-bg = node.create_publisher(Float64, 'bg', QoSProfile(depth=1000))
-deadline = time.monotonic() + 20.0
-while pub.get_subscription_count() < 1 or bg.get_subscription_count() < 1:
-    assert time.monotonic() < deadline, 'recorder never subscribed'
-    time.sleep(0.01)
-k = 0
-t0 = time.monotonic()
-with open(log_path, 'w') as log:
-    while k < 100000:
-        for _ in range(10):
-            pub.publish(Float64(data=k / 1000.0))
-            k += 1
-        bg.publish(Float64(data=120.0 + k / 1000.0))
-        if not (pub.wait_for_all_acked(Duration(seconds=5.0))
-                and bg.wait_for_all_acked(Duration(seconds=5.0))):
-            break
-        log.write(f'{k} {time.time_ns()}\\n')
-        log.flush()
-        time.sleep(max(0.0, t0 + k / rate - time.monotonic()))  # pacing, not a wait
-node.destroy_node()
-rclpy.shutdown()
-'''
-
-
-def wait_for(predicate, timeout: float, what: str):
-    """Poll ``predicate`` until it is true; fail naming ``what`` after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f'timed out waiting for {what}'
-        time.sleep(0.02)
+SCRIPTS = Path(__file__).resolve().parent / 'scripts'
 
 
 def confirmed(log: Path) -> list[tuple[int, int]]:
@@ -91,36 +45,6 @@ def confirmed(log: Path) -> list[tuple[int, int]]:
         return []
     lines = [line.split() for line in log.read_text().splitlines()]
     return [(int(k), int(t)) for k, t in (line for line in lines if len(line) == 2)]
-
-
-@pytest.fixture
-def ros_env(tmp_path, ros_domain):
-    """Environment of this test's ROS processes: own domain, loopback only."""
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_PYTHON_CHECK_FIELDS='1', ROS_LOG_DIR=str(tmp_path / 'ros_log'))
-    return env
-
-
-@pytest.fixture
-def procs(tmp_path):
-    """Start processes (``procs(name, argv, env)``, output in tmp_path/name.log); none outlives
-    the test."""
-    started = []
-
-    def start(name, argv, env):
-        log = open(tmp_path / f'{name}.log', 'w')
-        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
-        proc.log_path = tmp_path / f'{name}.log'
-        started.append((proc, log))
-        return proc
-
-    yield start
-    for proc, log in started:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        log.close()
 
 
 def run_cli(*args, env=None) -> subprocess.CompletedProcess:
@@ -137,7 +61,7 @@ def sent_indices(bag: Path, notes: list) -> np.ndarray:
 
 
 @pytest.mark.timeout(120)
-def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, ros_env, tmp_path):
+def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, tmp_path):
     """SIGKILL mid-recording: every message confirmed 1 s before the kill is in the bag.
 
     Also: while it records, the bag reads as a live one and is not repaired under the recorder;
@@ -145,18 +69,16 @@ def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, ros_env, t
     disk and rosbags then opens it directly.
     """
     bag = tmp_path / 'bag'
-    recorder = procs('recorder', [str(VENV_BIN / 'recorder'), '--ros-args', '-r',
-                                  f'__ns:={NS}', '-p', f'bag_path:={bag}'], ros_env)
-    script = tmp_path / 'publisher.py'
-    script.write_text(PUBLISHER)
+    recorder = procs.start('recorder', [VENV_BIN / 'recorder', '--ros-args', '-r',
+                                        f'__ns:={NS}', '-p', f'bag_path:={bag}'])
     log = tmp_path / 'confirmed.txt'
-    publisher = procs('publisher', [sys.executable, str(script), str(log), '100'], ros_env)
+    publisher = procs.start('publisher', [sys.executable, SCRIPTS / 'killed_recorder_feed.py',
+                                          log, 100])
 
     def long_enough():
         lines = confirmed(log)
         return lines and lines[-1][0] >= 150 and lines[-1][1] - lines[0][1] >= 2e9
-    wait_for(long_enough, 60.0, '150 confirmed messages over 2 s')
-    assert recorder.poll() is None, recorder.log_path.read_text()
+    wait_until(long_enough, 60.0, '150 confirmed messages over 2 s', watch=[recorder])
 
     live = []
     assert len(sent_indices(bag, live)) > 0
@@ -166,10 +88,10 @@ def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, ros_env, t
 
     os.kill(recorder.pid, signal.SIGKILL)
     killed_ns = time.time_ns()
-    assert recorder.wait(timeout=10) == -signal.SIGKILL
-    assert publisher.poll() is None, publisher.log_path.read_text()  # it ran all along
-    publisher.kill()
-    publisher.wait(timeout=10)
+    assert recorder.wait(10) == -signal.SIGKILL
+    assert publisher.returncode is None, publisher.output()  # it ran all along
+    publisher.signal(signal.SIGKILL)
+    publisher.wait(10)
 
     mcap = bag / 'bag.mcap'
     assert not (bag / 'metadata.yaml').exists()
@@ -188,7 +110,7 @@ def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, ros_env, t
     report = run_cli('report', bag, '--out', tmp_path / 'report')
     assert report.returncode == 0, report.stderr
     assert report.stderr.count('\n') == 1 and 'repaired copy' in report.stderr
-    replay = run_cli('replay', bag, '--rate', 'max', '--no-progress', env=ros_env)
+    replay = run_cli('replay', bag, '--rate', 'max', '--no-progress', env=procs.env)
     assert replay.returncode == 0, replay.stderr
     assert 'repaired copy' in replay.stderr and 'Traceback' not in replay.stderr
     assert f'  {NS}/insulin/basal_rate: {len(got)}' in replay.stdout
@@ -212,14 +134,15 @@ def test_sigkill_of_the_recorder_loses_at_most_its_last_second(procs, ros_env, t
 
 
 @pytest.mark.timeout(60)
-def test_sigkill_before_any_message_leaves_a_headed_file(procs, ros_env, tmp_path):
+def test_sigkill_before_any_message_leaves_a_headed_file(procs, tmp_path):
     """Killed before any message: the MCAP header is on disk; reading says there is nothing."""
     bag = tmp_path / 'bag'
-    recorder = procs('recorder', [str(VENV_BIN / 'recorder'), '--ros-args', '-p',
-                                  f'bag_path:={bag}'], ros_env)
-    wait_for(lambda: 'recording' in recorder.log_path.read_text(), 30.0, 'the recorder')
-    recorder.kill()
-    recorder.wait(timeout=10)
+    recorder = procs.start('recorder', [VENV_BIN / 'recorder', '--ros-args', '-p',
+                                        f'bag_path:={bag}'])
+    wait_until(lambda: 'recording' in recorder.output(), 30.0, 'the recorder',
+               watch=[recorder])
+    recorder.signal(signal.SIGKILL)
+    recorder.wait(10)
     assert (bag / 'bag.mcap').read_bytes().startswith(b'\x89MCAP0\r\n')
     with pytest.raises(BagError, match='no complete message'):
         read_trial_bag(bag, note=lambda text: None)

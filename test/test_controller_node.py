@@ -7,6 +7,7 @@ commands have a matched subscriber, so an answer is never lost to the node's own
 having matched the test's reader yet (the test sees only its own side of a match).
 """
 
+import contextlib
 import itertools
 import os
 import shutil
@@ -15,24 +16,22 @@ import sys
 import time
 from pathlib import Path
 
-# Before any message module loads: ints in float fields become errors, DDS stays on loopback.
-os.environ['ROS_PYTHON_CHECK_FIELDS'] = '1'
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Bool, Float32, Float64, Float64MultiArray
 
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_msgs.msg import Bool, Float32, Float64, Float64MultiArray  # noqa: E402
-
-from t1d_ap.processes import DomainReservation  # noqa: E402
-from virtual_patient.params import get_patient  # noqa: E402
+from t1d_ap.processes import child_environment, DomainReservation
+from t1d_ap.testing.processes import poll_until, Proc
+from virtual_patient.params import get_patient
 
 pytestmark = pytest.mark.ros
 
-# A domain reserved for this test worker's lifetime, so parallel trials never share it.
+# A domain reserved for this test worker's lifetime, so parallel trials never share it (the
+# conftest has set the environment: loopback DDS, ints in float fields are errors).
 _RESERVATION = DomainReservation()
 DOMAIN = _RESERVATION.domain_id
 PATIENT = get_patient('adult#001')
@@ -48,26 +47,52 @@ def _executable() -> str:
     return str(local) if local.exists() else (shutil.which('ap_controller') or 'ap_controller')
 
 
-class Bench:
-    """The node under test in a subprocess and a test-side node that talks to it."""
+class Peer:
+    """A node under test in its own process, and a node of the test process in its namespace.
 
-    def __init__(self, log_dir: Path, *params: str, hr_type=Float64, sim_time: bool = False):
-        # A namespace of our own: other tests may share the domain id.
-        self.ns = f'/apc{os.getpid()}_{next(_names)}'
-        env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOG_DIR=str(log_dir),
-                   ROS_PYTHON_CHECK_FIELDS='1', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-        args = ['-p', 'patient:=adult#001', '-p', f'use_sim_time:={str(sim_time).lower()}',
-                '-p', 'wait_for_subscribers:=1']
-        for p in params:
-            args += ['-p', p]
-        self.proc = subprocess.Popen(
-            [_executable(), '--ros-args', '-r', f'__ns:={self.ns}', *args], env=env,
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ``argv`` starts the node (``--ros-args`` and ``-p`` ``params`` are added); the namespace
+    is our own, since other tests may share the domain id.
+    """
+
+    def __init__(self, log_dir: Path, argv: list, params, test_node: str, prefix: str):
+        self.ns = f'/{prefix}{os.getpid()}_{next(_names)}'
+        args = [arg for p in params for arg in ('-p', p)]
+        self.proc = Proc(self.ns[1:], [*argv, '--ros-args', '-r', f'__ns:={self.ns}', *args],
+                         child_environment(DOMAIN, log_dir / 'ros'), log_dir)
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=DOMAIN)
-        self.node = rclpy.create_node('controller_test', namespace=self.ns, context=self.ctx)
+        self.node = rclpy.create_node(test_node, namespace=self.ns, context=self.ctx)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
+
+    def _spin(self):
+        assert self.proc.returncode is None, f'node exited: {self.output()}'
+        self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_until(self, predicate, timeout: float = 8.0) -> bool:
+        """Spin the test node until ``predicate()`` or ``timeout`` s; return the predicate."""
+        return poll_until(predicate, timeout, self._spin)
+
+    def output(self) -> str:
+        """Return the node's output so far."""
+        return self.proc.output()
+
+    def close(self):
+        """Leave the domain, then stop the node (SIGTERM; SIGKILL if it is still there)."""
+        try:
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.ctx)
+        finally:
+            self.proc.stop()
+
+
+class Bench(Peer):
+    """ap_controller under test and a test-side node that talks to it."""
+
+    def __init__(self, log_dir: Path, *params: str, hr_type=Float64, sim_time: bool = False):
+        super().__init__(log_dir, [_executable()], [
+            'patient:=adult#001', f'use_sim_time:={str(sim_time).lower()}',
+            'wait_for_subscribers:=1', *params], 'controller_test', 'apc')
         self.received = []   # (topic, value, source timestamp ns), in arrival order
         self.diagnostics = []
         # (header stamp: the node's clock, source timestamp: wall) of the node's reports, ns
@@ -126,15 +151,6 @@ class Bench:
             self.diagnostics += statuses
             self.diag_stamps.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
                                      info['source_timestamp']))
-
-    def spin_until(self, predicate, timeout: float = 8.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            assert self.proc.poll() is None, f'node exited: {self.output()}'
-            self.executor.spin_once(timeout_sec=0.02)
-        return predicate()
 
     def wait_matched(self, hr: bool = True):
         pubs = [self.pub_cgm, self.pub_meal] + ([self.pub_hr] if hr else [])
@@ -223,42 +239,29 @@ class Bench:
             f'no answer to {value}: {self.output()}')
         return self.basals()[before:]
 
-    def output(self) -> str:
-        if self.proc.poll() is None:
-            return '(running)'
-        return self.proc.stdout.read() if self.proc.stdout else ''
 
-    def close(self):
-        try:
-            self.node.destroy_node()
-            rclpy.try_shutdown(context=self.ctx)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.terminate()
-                try:
-                    # Generous: on a loaded 2-core CI machine a node can take seconds to exit.
-                    self.proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(timeout=5)
-            if self.proc.stdout:
-                self.proc.stdout.close()
-
-
-@pytest.fixture
-def bench_factory(tmp_path):
-    benches = []
+@contextlib.contextmanager
+def benches(tmp_path):
+    """Yield ``make(*params, **kwargs)``: a started, matched :class:`Bench`; each one is
+    closed at the end and must exit 0."""
+    made = []
 
     def make(*params, **kwargs):
         b = Bench(tmp_path, *params, **kwargs)
-        benches.append(b)
+        made.append(b)
         b.wait_matched()
         return b
 
     yield make
-    for b in benches:
+    for b in made:
         b.close()
         assert b.proc.returncode == 0, f'node exit status {b.proc.returncode}'
+
+
+@pytest.fixture
+def bench_factory(tmp_path):
+    with benches(tmp_path) as make:
+        yield make
 
 
 def test_meal_announcement_gets_the_bolus_first_then_the_basal(bench_factory):
@@ -350,7 +353,7 @@ def test_stale_cgm_falls_back_to_the_programmed_basal(bench_factory):
     ('hr_msg_type:=Float16', 'unsupported'),
 ])
 def test_bad_configuration_exits_with_a_one_line_error(tmp_path, param, message):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOG_DIR=str(tmp_path))
+    env = child_environment(DOMAIN, tmp_path)
     done = subprocess.run([_executable(), '--ros-args', '-p', param], env=env, timeout=20,
                           capture_output=True, text=True)
     assert done.returncode == 2
@@ -358,7 +361,7 @@ def test_bad_configuration_exits_with_a_one_line_error(tmp_path, param, message)
 
 
 def test_predictive_strategy_without_the_predictor_exits_with_a_one_line_error(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOG_DIR=str(tmp_path))
+    env = child_environment(DOMAIN, tmp_path)
     done = subprocess.run([_executable(), '--ros-args', '-p', 'exercise_strategy:=predictive',
                            '-p', 'predictor_enabled:=false'], env=env, timeout=20,
                           capture_output=True, text=True)

@@ -19,8 +19,8 @@ def test_flake8():
 
 
 def test_pep257():
-    """Run ament_pep257 over the packages: numpydoc (units in every parameter), as in
-    python-control; magic methods may go without a docstring."""
+    """Run ament_pep257 over the packages and the tests' scripts: numpydoc (units in every
+    parameter), as in python-control; magic methods may go without a docstring."""
     rc = pep257_main(argv=['--convention', 'numpy', '--add-ignore', 'D105', '--']
-                     + [str(ROOT / p) for p in PACKAGES])
+                     + [str(ROOT / p) for p in PACKAGES + ['test/scripts']])
     assert rc == 0, 'pep257 errors (see output above)'

@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -356,8 +357,7 @@ def test_population_of_glucose_metrics_is_plain_json():
 
 
 def test_metrics_module_imports_neither_ros_nor_matplotlib():
-    code = ('import sys, t1d_ap.metrics; '
-            'print(sorted(m for m in ("rclpy", "matplotlib") if m in sys.modules))')
-    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
-                         text=True).stdout
-    assert out.strip() == '[]'
+    probe = Path(__file__).resolve().parent / 'scripts' / 'import_probe.py'
+    out = subprocess.run([sys.executable, probe, 't1d_ap.metrics'], check=True,
+                         capture_output=True, text=True).stdout
+    assert json.loads(out)['loaded'] == []     # neither rclpy nor matplotlib

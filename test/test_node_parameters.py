@@ -172,22 +172,12 @@ def test_unset_values_and_missing_ros_defaults():
 def test_localhost_discovery_is_set_by_the_node_main_not_by_imports():
     """Importing the shells leaves the environment alone; run_node sets it before rclpy.init.
 
-    rclpy.init is replaced by a probe that prints the variable and fails: run_node then ends
-    with one line and status 2, as on a bad argument.
+    In scripts/discovery_probe.py, rclpy.init is replaced by a probe that prints the variable
+    and fails: run_node then ends with one line and status 2, as on a bad argument.
     """
-    probe = (
-        'import os\n'
-        f'os.environ.pop({DISCOVERY_RANGE_VAR!r}, None)\n'
-        'import rclpy, t1d_ros.run, virtual_patient.node, ap_controller.node\n'
-        'import hr_publisher.node, t1d_ap.recorder\n'
-        f'print("after import:", os.environ.get({DISCOVERY_RANGE_VAR!r}))\n'
-        'def init(*args, **kwargs):\n'
-        f'    print("at init:", os.environ.get({DISCOVERY_RANGE_VAR!r}))\n'
-        '    raise RuntimeError("probe")\n'
-        'rclpy.init = init\n'
-        'raise SystemExit(t1d_ros.run.run_node(virtual_patient.node.VirtualPatient, ["vp"]))\n')
-    proc = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
-                          timeout=60, cwd=ROOT)
+    proc = subprocess.run([sys.executable, ROOT / 'test' / 'scripts' / 'discovery_probe.py',
+                           DISCOVERY_RANGE_VAR], capture_output=True, text=True, timeout=60,
+                          cwd=ROOT)
     assert proc.returncode == 2, proc.stderr
     assert proc.stdout.splitlines() == ['after import: None', 'at init: LOCALHOST']
     assert proc.stderr == 'virtual_patient: error: probe\n'

@@ -4,30 +4,25 @@ Real node processes over DDS, driven by a node in the test process; every wait i
 condition (a message, a count, a process exit) with a deadline.
 """
 
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-# Before any message module loads: ints in float fields become errors, DDS stays on loopback.
-os.environ['ROS_PYTHON_CHECK_FIELDS'] = '1'
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
 
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_msgs.msg import Float64  # noqa: E402
-
-from ap_controller.controller import Controller  # noqa: E402
-from ap_controller.node import ApController, CGM_RANGE_MGDL  # noqa: E402
-from ap_controller.parameters import PARAMETERS  # noqa: E402
-from ap_controller.stamping import InputTimes  # noqa: E402
-from test_controller_node import Bench, DOMAIN, PATIENT, QOS, WAIT_S  # noqa: E402
+from ap_controller.controller import Controller
+from ap_controller.node import ApController, CGM_RANGE_MGDL
+from ap_controller.parameters import PARAMETERS
+from ap_controller.stamping import InputTimes
+from t1d_ap.processes import child_environment
+from test_controller_node import Bench, benches as bench_group, DOMAIN, PATIENT, Peer, QOS, \
+    WAIT_S
 
 pytestmark = pytest.mark.ros
 
@@ -37,18 +32,8 @@ NODES = ('ap_controller.node', 'hr_publisher.node', 'virtual_patient.node')
 
 @pytest.fixture
 def benches(tmp_path):
-    made = []
-
-    def make(*params, **kwargs):
-        b = Bench(tmp_path, *params, **kwargs)
-        made.append(b)
-        b.wait_matched()
-        return b
-
-    yield make
-    for b in made:
-        b.close()
-        assert b.proc.returncode == 0, f'node exit status {b.proc.returncode}'
+    with bench_group(tmp_path) as make:
+        yield make
 
 
 def _clock(sec: int, nanosec: int = 0) -> Clock:
@@ -156,23 +141,12 @@ def test_controller_applies_live_safety_limits_and_refuses_the_rest(benches):
     assert b.boluses()[-1] == pytest.approx(1.0)     # the live value still holds
 
 
-class _Other:
+class _Other(Peer):
     """Another node (hr_publisher, virtual_patient) in its own process, plus a test node."""
 
     def __init__(self, tmp_path, module, *params):
-        self.ns = f'/rob{os.getpid()}_{module.split(".")[0]}_{time.monotonic_ns() % 10**6}'
-        env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOG_DIR=str(tmp_path))
-        args = []
-        for p in params:
-            args += ['-p', p]
-        self.proc = subprocess.Popen(
-            [sys.executable, '-m', module, '--ros-args', '-r', f'__ns:={self.ns}', *args],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=DOMAIN)
-        self.node = rclpy.create_node('robustness_test', namespace=self.ns, context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(tmp_path, [sys.executable, '-m', module], params, 'robustness_test',
+                         f'rob_{module.split(".")[0]}_')
         self.hr = []
         self.statuses = []
         self.pub_clock = self.node.create_publisher(Clock, '/clock', QOS)
@@ -186,10 +160,6 @@ class _Other:
     def count(self, key):
         return max((int(kv.value) for s in self.statuses for kv in s.values if kv.key == key),
                    default=0)
-
-    spin_until = Bench.spin_until
-    output = Bench.output
-    close = Bench.close
 
 
 @pytest.fixture
@@ -232,15 +202,15 @@ def test_hr_publisher_survives_any_clock(others):
                   lambda: o.count('clock_jump_refused') >= 1), o.output()  # would fill RAM
     assert _until(o, lambda: o.pub_clock.publish(_clock(60)), lambda: len(o.hr) == 2)
     assert o.hr[1] == pytest.approx(70.0)                  # minute 1 at rest: still answering
-    assert o.proc.poll() is None
+    assert o.proc.returncode is None
 
 
 def test_wall_clock_hr_publisher_in_a_simulation_exits_with_one_line(others):
     o = others('hr_publisher.node')                        # no use_sim_time
     assert o.spin_until(lambda: o.pub_clock.get_subscription_count() >= 1, WAIT_S), o.output()
-    _until(o, lambda: o.pub_clock.publish(_clock(60)), lambda: o.proc.poll() is not None)
-    assert o.proc.wait(timeout=20) == 2
-    out = o.proc.stdout.read()
+    _until(o, lambda: o.pub_clock.publish(_clock(60)), lambda: o.proc.returncode is not None)
+    assert o.proc.wait(20) == 2
+    out = o.output()
     assert 'use_sim_time:=true' in out and 'Traceback' not in out
     line = [ln for ln in out.splitlines() if ln.startswith('hr_publisher: error:')]
     assert len(line) == 1, out
@@ -265,7 +235,7 @@ def test_broken_params_file_ends_with_one_line_and_status_2(tmp_path, module, ca
         path = tmp_path
     elif case in contents:
         path.write_text(contents[case])
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOG_DIR=str(tmp_path / 'log'))
+    env = child_environment(DOMAIN, tmp_path / 'log')
     done = subprocess.run([sys.executable, '-m', module, '--ros-args', '--params-file',
                            str(path)], env=env, timeout=60, capture_output=True, text=True)
     assert done.returncode == 2, done.stderr

@@ -166,12 +166,10 @@ def test_population_figure_rejects_a_wrong_shape(tmp_path):
 
 def test_plots_never_touch_pyplot(tmp_path):
     # No display, no global backend switch and no figures left open in pyplot's registry.
-    code = ('import sys, numpy as np; from t1d_ap.plots import population_figure; '
-            f'population_figure({str(tmp_path / "s.png")!r}, np.arange(10.0), '
-            'np.ones((3, 10)), "y"); print("matplotlib.pyplot" in sys.modules)')
     env = {k: v for k, v in os.environ.items() if k not in ('DISPLAY', 'WAYLAND_DISPLAY')}
     env['MPLBACKEND'] = 'TkAgg'  # would fail without a display if pyplot were used
-    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
-                         text=True, env=env)
+    probe = Path(__file__).resolve().parent / 'scripts' / 'plot_probe.py'
+    out = subprocess.run([sys.executable, probe, tmp_path / 's.png'], check=True,
+                         capture_output=True, text=True, env=env)
     assert out.stdout.strip() == 'False'
     assert _png_size(tmp_path / 's.png') == (WIDTH, HEIGHT)

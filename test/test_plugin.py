@@ -5,6 +5,7 @@ the inputs a test publishes while time is held, and a controller callback answer
 topics, must give the BG the API gives, to 1e-9.
 """
 
+import importlib.metadata
 import json
 import os
 import re
@@ -32,17 +33,14 @@ SCENARIO = {
 
 
 def test_importing_the_plugin_starts_nothing_and_changes_no_environment():
-    code = ('import json, os, sys; before = dict(os.environ); import t1d_ap.testing; '
-            'import importlib.metadata as m; '
-            'print(json.dumps({"rclpy": "rclpy" in sys.modules, '
-            '"env_changed": dict(os.environ) != before, '
-            '"entry": [e.value for e in m.entry_points(group="pytest11") '
-            'if e.name == "t1d_ap.testing"]}))')
     env = {k: v for k, v in os.environ.items() if k != 'ROS_AUTOMATIC_DISCOVERY_RANGE'}
-    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+    out = subprocess.run([sys.executable, ROOT / 'test' / 'scripts' / 'import_probe.py',
+                          't1d_ap.testing'], env=env, capture_output=True, text=True,
                          check=True, timeout=60)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == {
-        'rclpy': False, 'env_changed': False, 'entry': ['t1d_ap.testing']}
+    probe = json.loads(out.stdout.strip().splitlines()[-1])
+    assert 'rclpy' not in probe['loaded'] and probe['env_changed'] is False
+    assert [e.value for e in importlib.metadata.entry_points(group='pytest11')
+            if e.name == 't1d_ap.testing'] == ['t1d_ap.testing']
 
 
 def test_the_docs_example_passes_through_the_installed_plugin(pytester):

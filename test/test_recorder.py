@@ -1,17 +1,15 @@
 """The recorder node and the bag reader, over real DDS between processes (no mocks).
 
-Each test runs the recorder and a small publisher script as subprocesses in a DDS domain of
-its own (pytest -n 2 runs tests side by side), then stops the recorder with a signal and reads
-the bag back with rosbags, with the independent mcap-ros2-support decoder and with
+Each test runs the recorder and a small publisher script (test/scripts) as processes in a DDS
+domain of its own (pytest -n 2 runs tests side by side), then stops the recorder with a signal
+and reads the bag back with rosbags, with the independent mcap-ros2-support decoder and with
 :mod:`t1d_ap.bag`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
-import subprocess
 import sys
 import time
 import warnings
@@ -31,6 +29,7 @@ from std_msgs.msg import Float64
 
 from t1d_ap.bag import bag_topics, read_trial_bag, relative_name
 from t1d_ap.recorder import DEFAULT_TOPICS, ClockMarks, Recorder, clock_ns, parse_topic
+from t1d_ap.testing.processes import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -40,159 +39,45 @@ with warnings.catch_warnings():  # its module docstring warns about mcap_ros1 on
 
 VENV_BIN = Path(sys.executable).parent
 RECORDER = VENV_BIN / 'recorder'
+SCRIPTS = Path(__file__).resolve().parent / 'scripts'
 NS = '/t'
 STEPS = 200
-
-#: Publishes STEPS steps: /clock = k s, cgm = 100 + k / 2, every 10th step hypo/prediction,
-#: every 25th hypo/alert, then one /diagnostics. argv: steps, clock reliability, number of
-#: /clock subscriptions to wait for, seconds between steps, [recorder pid: SIGINT it as soon
-#: as all is acknowledged, while it may still be busy with the backlog]. Starts once the
-#: recorder says (recorder/ready) that its side has matched every publisher; prints "done" at
-#: the end and stays until its stdin closes, so that best-effort samples still in flight are
-#: not lost with the process.
-PUBLISHER = '''
-import os, signal, sys, time
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Bool, Float64, Float64MultiArray
-
-steps, clock_rel, clock_subs, pause = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), \\
-    float(sys.argv[4])
-signal_pid = int(sys.argv[5]) if len(sys.argv) > 5 else None
-rclpy.init()
-node = rclpy.create_node('publisher', namespace='/t')
-qos = QoSProfile(depth=1000)
-clock_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy[clock_rel.upper()])
-pubs = {
-    'cgm': (node.create_publisher(Float64, 'cgm', qos), 1),
-    'pred': (node.create_publisher(Float64MultiArray, 'hypo/prediction', qos), 1),
-    'alert': (node.create_publisher(Bool, 'hypo/alert', qos), 1),
-    'diag': (node.create_publisher(DiagnosticArray, '/diagnostics', qos), 1),
-    'clock': (node.create_publisher(Clock, '/clock', clock_qos), clock_subs),
-}
-ready = []
-node.create_subscription(Bool, 'recorder/ready', ready.append, QoSProfile(
-    depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL))
-deadline = time.monotonic() + 15.0
-while any(p.get_subscription_count() < n for p, n in pubs.values()) or not ready:
-    assert time.monotonic() < deadline, 'recorder never subscribed'
-    rclpy.spin_once(node, timeout_sec=0.01)
-for k in range(1, steps + 1):
-    clock = Clock()
-    clock.clock.sec = k
-    pubs['clock'][0].publish(clock)
-    pubs['cgm'][0].publish(Float64(data=100.0 + k / 2))
-    if k % 10 == 0:
-        pubs['pred'][0].publish(Float64MultiArray(data=[float(k), k + 0.5, k + 1.0]))
-    if k % 25 == 0:
-        pubs['alert'][0].publish(Bool(data=k % 50 == 0))
-    time.sleep(pause)
-status = DiagnosticStatus(level=DiagnosticStatus.WARN, name='publisher', message='done',
-                          values=[KeyValue(key='steps', value=str(steps))])
-diag = DiagnosticArray(status=[status, DiagnosticStatus(name='other')])
-diag.header.stamp.sec = steps
-pubs['diag'][0].publish(diag)
-for name, (pub, _) in pubs.items():
-    if name != 'clock' or clock_rel == 'reliable':
-        assert pub.wait_for_all_acked(Duration(seconds=5)), name
-if signal_pid:
-    os.kill(signal_pid, signal.SIGINT)
-print('done', flush=True)
-sys.stdin.read()
-node.destroy_node()
-rclpy.shutdown()
-'''
-
-
-@pytest.fixture
-def ros_env(tmp_path, ros_domain):
-    """Environment of this test's ROS processes: own domain, loopback only, checked fields.
-
-    ``ros_domain`` (conftest) holds a domain id no other test of the suite uses meanwhile.
-    """
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_PYTHON_CHECK_FIELDS='1', ROS_LOG_DIR=str(tmp_path / 'ros_log'))
-    return env
-
-
-@pytest.fixture
-def procs():
-    """Start processes (``procs(name, argv, env, log_dir)``); none outlives the test."""
-    started = []
-
-    def start(name, argv, env, log_dir, stdin=None):
-        log = open(log_dir / f'{name}.log', 'w')
-        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=stdin)
-        proc.log_path = log_dir / f'{name}.log'
-        started.append((proc, log))
-        return proc
-
-    yield start
-    for proc, log in started:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        log.close()
-
-
-#: What the publisher script publishes: the recorder says ready once it has matched them all.
+#: What scripts/steps_publisher.py publishes: the recorder says ready once it has matched them.
 PUBLISHED = "ready_topics:=[cgm, hypo/prediction, hypo/alert, /diagnostics, /clock]"
 
 
-def start_recorder(procs, env, tmp_path, *params):
+def start_recorder(procs, tmp_path, *params):
     """Start the recorder in namespace /t, recording to tmp_path/bag; return (proc, bag)."""
     bag = tmp_path / 'bag'
-    argv = [str(RECORDER), '--ros-args', '-r', f'__ns:={NS}', '-p', f'bag_path:={bag}']
+    argv = [RECORDER, '--ros-args', '-r', f'__ns:={NS}', '-p', f'bag_path:={bag}']
     for param in params:
         argv += ['-p', param]
-    return procs('recorder', argv, env, tmp_path), bag
-
-
-def wait_for(predicate, timeout: float, what: str):
-    """Poll ``predicate`` until true; fail naming ``what`` after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f'timed out waiting for {what}'
-        time.sleep(0.02)
+    return procs.start('recorder', argv), bag
 
 
 @contextlib.contextmanager
-def publishing(procs, env, tmp_path, *args, timeout=20):
-    """Run the publisher script until it is done; let it exit when the block ends.
+def publishing(procs, *args, timeout=20):
+    """Run scripts/steps_publisher.py until it is done; let it exit when the block ends.
 
     The block stops the recorder while the publisher is still there (its best-effort samples
     are delivered as long as it lives); the publisher must then exit 0.
     """
-    script = tmp_path / 'publisher.py'
-    script.write_text(PUBLISHER)
-    pub = procs('publisher', [sys.executable, str(script), *map(str, args)], env, tmp_path,
-                stdin=subprocess.PIPE)
-    wait_for(lambda: 'done' in pub.log_path.read_text() or pub.poll() is not None, timeout,
-             'the publisher')
-    assert pub.poll() is None, pub.log_path.read_text()
+    pub = procs.start('publisher', [sys.executable, SCRIPTS / 'steps_publisher.py', *args],
+                      stdin=True)
+    pub.wait_for_line('done', timeout)
     try:
         yield pub
     finally:
-        pub.stdin.close()
-    assert pub.wait(timeout=10) == 0, pub.log_path.read_text()
+        pub.close_stdin()
+    assert pub.wait(10) == 0, pub.output()
 
 
 def stop(proc, sig, timeout=10) -> str:
     """Signal a process (unless ``sig`` is None), wait for it to exit 0, return its output."""
     if sig is not None:
-        proc.send_signal(sig)
-    assert proc.wait(timeout=timeout) == 0, proc.log_path.read_text()
-    return proc.log_path.read_text()
+        proc.signal(sig)
+    assert proc.wait(timeout) == 0, proc.output()
+    return proc.output()
 
 
 def read_rosbags(bag: Path) -> dict[str, list[tuple[int, object]]]:
@@ -253,11 +138,11 @@ def offered_reliability(bag: Path) -> dict[str, list[str]]:
 
 
 @pytest.mark.timeout(60)
-def test_sigint_wall_clock_reliable_clock(procs, ros_env, tmp_path):
+def test_sigint_wall_clock_reliable_clock(procs, tmp_path):
     """SIGINT: every message in the bag, both decoders agree, wall-clock stamps."""
-    recorder, bag = start_recorder(procs, ros_env, tmp_path, PUBLISHED)
+    recorder, bag = start_recorder(procs, tmp_path, PUBLISHED)
     t_start = time.time_ns()
-    with publishing(procs, ros_env, tmp_path, STEPS, 'reliable', 1, 0.001):
+    with publishing(procs, STEPS, 'reliable', 1, 0.001):
         output = stop(recorder, signal.SIGINT)
     msgs = check_bag(bag)
     stamps = np.array([t for topic in msgs.values() for t, _ in topic])
@@ -274,12 +159,12 @@ def test_sigint_wall_clock_reliable_clock(procs, ros_env, tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_sigterm_sim_time_best_effort_clock(procs, ros_env, tmp_path):
+def test_sigterm_sim_time_best_effort_clock(procs, tmp_path):
     """SIGTERM with use_sim_time: stamps are the sim time of the step each message belongs to."""
-    recorder, bag = start_recorder(procs, ros_env, tmp_path, 'use_sim_time:=true', PUBLISHED)
+    recorder, bag = start_recorder(procs, tmp_path, 'use_sim_time:=true', PUBLISHED)
     # Two /clock subscriptions: the recorder's and its time source's. No pause between steps:
     # the recorder lags behind and still stamps with the /clock sent before each message.
-    with publishing(procs, ros_env, tmp_path, STEPS, 'best_effort', 2, 0.0):
+    with publishing(procs, STEPS, 'best_effort', 2, 0.0):
         stop(recorder, signal.SIGTERM)
     msgs = check_bag(bag)
     every = {'/clock': 1, '/t/cgm': 1, '/t/hypo/prediction': 10, '/t/hypo/alert': 25}
@@ -294,22 +179,21 @@ def test_sigterm_sim_time_best_effort_clock(procs, ros_env, tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_sigint_right_after_a_burst(procs, ros_env, tmp_path):
+def test_sigint_right_after_a_burst(procs, tmp_path):
     """SIGINT as soon as a burst is acknowledged (in the recorder's queues): none is lost."""
-    recorder, bag = start_recorder(procs, ros_env, tmp_path, PUBLISHED)
-    with publishing(procs, ros_env, tmp_path, STEPS, 'reliable', 1, 0.0, recorder.pid):
+    recorder, bag = start_recorder(procs, tmp_path, PUBLISHED)
+    with publishing(procs, STEPS, 'reliable', 1, 0.0, recorder.pid):
         stop(recorder, None)  # the publisher signalled it
     check_bag(bag)
 
 
 @pytest.mark.timeout(60)
 @pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")  # lark, under rclpy
-def test_close_drains_queued_messages(ros_env, tmp_path, monkeypatch):
+def test_close_drains_queued_messages(ros_domain, tmp_path, monkeypatch):
     """close() writes what DDS delivered but no callback took yet (in process, no spinning)."""
-    for name in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR'):
-        monkeypatch.setenv(name, ros_env[name])
+    monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros'))
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    rclpy.init(context=ctx, domain_id=ros_domain)
     nodes = []
     try:
         bag = tmp_path / 'bag'
@@ -319,10 +203,7 @@ def test_close_drains_queued_messages(ros_env, tmp_path, monkeypatch):
         publisher = rclpy.create_node('publisher', context=ctx, namespace=NS)
         nodes.append(publisher)
         pub = publisher.create_publisher(Float64, 'cgm', QoSProfile(depth=1000))
-        deadline = time.monotonic() + 10.0
-        while pub.get_subscription_count() < 1:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, 'the recorder to match')
         for k in range(500):
             pub.publish(Float64(data=float(k)))
         assert pub.wait_for_all_acked(Duration(seconds=5))
@@ -338,37 +219,12 @@ def test_close_drains_queued_messages(ros_env, tmp_path, monkeypatch):
 
 
 @pytest.mark.timeout(60)
-def test_throughput_keeps_up(procs, ros_env, tmp_path):
+def test_throughput_keeps_up(procs, tmp_path):
     """A sustained 2000 msgs/s for 2 s on one topic is recorded whole (a busy CI machine)."""
-    recorder, bag = start_recorder(procs, ros_env, tmp_path, 'ready_topics:=[bg]')
+    recorder, bag = start_recorder(procs, tmp_path, 'ready_topics:=[bg]')
     n_msgs, rate = 4000, 2000.0
-    script = tmp_path / 'flood.py'
-    script.write_text(f'''
-import time
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Bool, Float64
-rclpy.init()
-node = rclpy.create_node('flood', namespace='{NS}')
-pub = node.create_publisher(Float64, 'bg', QoSProfile(depth=1000))
-ready = []
-node.create_subscription(Bool, 'recorder/ready', ready.append, QoSProfile(
-    depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL))
-deadline = time.monotonic() + 15.0
-while pub.get_subscription_count() < 1 or not ready:  # both sides of the match
-    assert time.monotonic() < deadline, 'recorder never subscribed'
-    rclpy.spin_once(node, timeout_sec=0.01)
-t0 = time.monotonic()
-for i in range({n_msgs}):
-    pub.publish(Float64(data=float(i)))
-    if i % 30 == 29:  # paced in batches of 10 ms
-        time.sleep(max(0.0, t0 + (i + 1) / {rate} - time.monotonic()))
-assert pub.wait_for_all_acked(Duration(seconds=5))
-''')
-    flood = procs('flood', [sys.executable, str(script)], ros_env, tmp_path)
-    assert flood.wait(timeout=30) == 0, flood.log_path.read_text()
+    flood = procs.start('flood', [sys.executable, SCRIPTS / 'flood.py', n_msgs, rate, NS])
+    assert flood.wait(30) == 0, flood.output()
     stop(recorder, signal.SIGINT)
     t_ns, values = read_trial_bag(bag, NS)['bg']
     np.testing.assert_array_equal(values, np.arange(n_msgs, dtype=float))
@@ -381,21 +237,21 @@ assert pub.wait_for_all_acked(Duration(seconds=5))
     ("topics:=['cgm:std_msgs/msg/NoSuchType']", 'unknown to the rosbags typestore'),
     ('storage_id:=rosbag1', 'storage_id must be one of'),
 ])
-def test_bad_parameters_exit_2_without_bag(procs, ros_env, tmp_path, param, error):
+def test_bad_parameters_exit_2_without_bag(procs, tmp_path, param, error):
     """A bad parameter is one line on stderr, exit status 2, and no bag directory."""
-    recorder, bag = start_recorder(procs, ros_env, tmp_path, param)
+    recorder, bag = start_recorder(procs, tmp_path, param)
     assert recorder.wait(timeout=20) == 2
-    assert error in recorder.log_path.read_text()
+    assert error in recorder.output()
     assert not bag.exists()
 
 
 @pytest.mark.timeout(30)
-def test_existing_bag_path_is_refused(procs, ros_env, tmp_path):
+def test_existing_bag_path_is_refused(procs, tmp_path):
     """The recorder never overwrites a bag."""
     (tmp_path / 'bag').mkdir()
-    recorder, _ = start_recorder(procs, ros_env, tmp_path)
+    recorder, _ = start_recorder(procs, tmp_path)
     assert recorder.wait(timeout=20) == 2
-    assert 'exists already' in recorder.log_path.read_text()
+    assert 'exists already' in recorder.output()
 
 
 def write_bag(path: Path, storage: StoragePlugin):

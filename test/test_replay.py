@@ -4,10 +4,7 @@ Bags come from an independent writer (``mcap_ros2``, with a metadata.yaml writte
 way Jazzy's ``ros2 bag record`` writes it, and as a bare .mcap) and from ``rosbags``.
 """
 
-import contextlib
-import fcntl
 import json
-import os
 import signal
 import statistics
 import struct
@@ -16,28 +13,23 @@ import sys
 import time
 from pathlib import Path
 
-# Before any message module loads: ints in float fields become errors, DDS stays on loopback.
-os.environ['ROS_PYTHON_CHECK_FIELDS'] = '1'
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_typestore, Stores
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
-from rosbags.typesys import get_typestore, Stores  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_msgs.msg import Float64  # noqa: E402
-
-from hr_publisher.profiles import HeartRateTrace  # noqa: E402
-from t1d_ap import processes  # noqa: E402
-from t1d_ap.message_types import message_class  # noqa: E402
-from t1d_ap.replay.options import (  # noqa: E402
-    DEFAULT_ACK_EVERY, DEFAULT_CLOCK_HZ, DEFAULT_DEPTH, ReplayOptions)
-from t1d_ap.replay.plan import BagPlan, storage_path  # noqa: E402
-from virtual_patient.simulator import Scenario, simulate  # noqa: E402
+from hr_publisher.profiles import HeartRateTrace
+from t1d_ap.message_types import message_class
+from t1d_ap.replay.options import DEFAULT_ACK_EVERY, DEFAULT_CLOCK_HZ, DEFAULT_DEPTH, ReplayOptions
+from t1d_ap.replay.plan import BagPlan, storage_path
+from t1d_ap.testing.processes import poll_until
+from virtual_patient.simulator import Scenario, simulate
 
 pytestmark = pytest.mark.ros
 
@@ -51,38 +43,14 @@ CLOCK_MSGDEF = ('builtin_interfaces/Time clock\n' + '=' * 80 + '\nMSG: builtin_i
                 'int32 sec\nuint32 nanosec\n')
 
 
-# -- domain, processes, the test-side node ---------------------------------------------------
-@contextlib.contextmanager
-def reserved_domain():
-    """Hold a ROS domain in 200..230 (other test files use 150..199) with the trials' locks."""
-    processes.DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    start = os.getpid() % 31
-    for k in range(31):
-        domain = 200 + (start + k) % 31
-        fd = os.open(processes.DOMAIN_LOCK_DIR / f'{domain}.lock', os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        try:
-            yield domain
-        finally:
-            os.close(fd)
-        return
-    pytest.skip('no free ROS domain in 200..230')
-
-
+# -- processes and the test-side nodes --------------------------------------------------------
 class Bench:
-    """Child processes in a domain of their own and a node of the test process in it."""
+    """Child processes in the test's domain (the ``procs`` fixture) and test nodes in it."""
 
-    def __init__(self, domain: int, tmp: Path):
-        self.tmp = tmp
-        self.env = processes.child_environment(domain, tmp / 'ros_log')
-        self.env['ROS_PYTHON_CHECK_FIELDS'] = '1'
-        self.procs = []
+    def __init__(self, procs):
+        self.procs = procs
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
+        rclpy.init(context=self.ctx, domain_id=procs.domain_id)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.nodes = []
 
@@ -106,53 +74,31 @@ class Bench:
             qos)
         return got
 
-    def start(self, name: str, argv: list) -> subprocess.Popen:
-        """Start a child (its own session, output to a log file)."""
-        log = open(self.tmp / f'{name}.log', 'w')
-        proc = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
-        proc.log_path, proc.log = self.tmp / f'{name}.log', log
-        self.procs.append(proc)
-        return proc
+    def start(self, name: str, argv: list):
+        """Start a child (a :class:`t1d_ap.testing.processes.Proc`)."""
+        return self.procs.start(name, argv)
 
-    def replay(self, *args) -> subprocess.Popen:
+    def replay(self, *args):
         """Start ``t1d-ap replay`` with ``args``."""
         return self.start('replay', [sys.executable, '-m', 't1d_ap.cli', 'replay', *map(str, args),
                                      '--no-progress'])
 
     def spin_until(self, predicate, timeout: float) -> bool:
         """Spin the test nodes until ``predicate()`` or ``timeout`` s; return the predicate."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not predicate():
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(predicate())
+        return poll_until(predicate, timeout, lambda: self.executor.spin_once(timeout_sec=0.02))
 
     def finish(self, proc, timeout: float = 15.0) -> tuple[int, str]:
-        """Spin until ``proc`` exits; return its status and output."""
-        self.spin_until(lambda: proc.poll() is not None, timeout)
-        if proc.poll() is None:
-            pytest.fail(f'{proc.args[:4]} still running after {timeout} s:\n{self.output(proc)}')
-        self.spin_until(lambda: False, 0.1)  # what is still in the queues
-        return proc.returncode, self.output(proc)
+        """Spin until ``proc`` exits; return its status and output.
 
-    @staticmethod
-    def output(proc) -> str:
-        """Return what the process wrote so far."""
-        proc.log.flush()
-        return proc.log_path.read_text()
+        What it sent may still be on its way: a test waits for the messages it counts.
+        """
+        if not self.spin_until(lambda: proc.returncode is not None, timeout):
+            pytest.fail(f'{proc.argv[:4]} still running after {timeout} s:\n{proc.output()}')
+        return proc.returncode, proc.output()
 
     def close(self):
         """Stop every child (SIGINT, then SIGKILL), destroy the nodes, shut down."""
-        for proc in self.procs:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGINT)
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-            proc.log.close()
+        self.procs.close(signal.SIGINT, 5.0)
         for node in self.nodes:
             self.executor.remove_node(node)
             node.destroy_node()
@@ -161,14 +107,13 @@ class Bench:
 
 
 @pytest.fixture
-def bench(tmp_path):
-    """A Bench in a reserved domain, torn down whatever happens."""
-    with reserved_domain() as domain:
-        b = Bench(domain, tmp_path)
-        try:
-            yield b
-        finally:
-            b.close()
+def bench(procs):
+    """A Bench in the test's reserved domain, torn down whatever happens."""
+    b = Bench(procs)
+    try:
+        yield b
+    finally:
+        b.close()
 
 
 # -- bags --------------------------------------------------------------------------------------
@@ -300,11 +245,8 @@ def test_cli_takes_the_players_defaults_without_loading_rclpy():
     The defaults live in the ROS-free t1d_ap.replay.options; the parser is built for every
     command, so loading rclpy there would slow down all of them.
     """
-    script = ('import sys\n'
-              'from t1d_ap import cli\n'
-              'args = cli.build_parser(cli._modules()).parse_args(["replay", "bag", "--clock"])\n'
-              'print(args.depth, args.ack_every, args.clock, "rclpy" in sys.modules)\n')
-    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, Path(__file__).resolve().parent / 'scripts'
+                           / 'replay_parser_probe.py'], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == [str(DEFAULT_DEPTH), str(DEFAULT_ACK_EVERY),
@@ -372,6 +314,7 @@ def test_independent_bag_at_rate_10(bench, tmp_path, layout):
     proc = bench.replay(bag, '--rate', 10, '--wait-for-subscribers', 1)
     rc, output = bench.finish(proc)
     assert rc == 0, output
+    bench.spin_until(lambda: len(hr) >= n and len(clock) >= n, 5.0)
     assert counts(output) == {'/clock': n, '/heart_rate': n}
     assert [m.data for _, m in hr] == [60.0 + i for i in range(n)]
     assert [m.clock.sec for _, m in clock] == [EPOCH_NS // NS + i for i in range(n)]
@@ -398,6 +341,10 @@ def test_clock_drives_sim_time(bench, tmp_path):
     proc = bench.replay(bag, '--rate', 5, '--clock', 50, '--wait-for-subscribers', 2)
     rc, output = bench.finish(proc)
     assert rc == 0, output
+    # Best effort, but in order: once the last /clock is here, the others that came are too.
+    end = start_ns + 10 * NS
+    bench.spin_until(lambda: len(hr) >= 11 and len(seen) >= 11 and clock
+                     and clock[-1][1].clock.sec * NS + clock[-1][1].clock.nanosec >= end, 5.0)
     assert [m.data for _, m in hr] == [70.0 + i for i in range(11)]
     times = [m.clock.sec * NS + m.clock.nanosec for _, m in clock]
     assert times == sorted(times) and times[0] == start_ns
@@ -426,6 +373,7 @@ def test_topics_remap_offset_sqlite3(bench, tmp_path):
                         '--remap', 'heart_rate:=/p1/heart_rate', '--wait-for-subscribers', 1)
     rc, output = bench.finish(proc)
     assert rc == 0, output
+    bench.spin_until(lambda: len(p1) >= 5, 5.0)
     assert counts(output) == {'/p1/heart_rate': 5}
     assert [m.data for _, m in p1] == [83.0, 84.0, 85.0, 86.0, 87.0]
     assert plain == [] and cgm == []
@@ -437,8 +385,8 @@ def test_loop_and_sigint(bench, tmp_path):
     node = bench.node('looper')
     hr = bench.listen(node, '/heart_rate')
     proc = bench.replay(bag, '--rate', 20, '--loop', '--wait-for-subscribers', 1)
-    assert bench.spin_until(lambda: len(hr) >= 10, 20.0), bench.output(proc)
-    os.killpg(proc.pid, signal.SIGINT)
+    assert bench.spin_until(lambda: len(hr) >= 10, 20.0), proc.output()
+    proc.signal(signal.SIGINT)
     rc, output = bench.finish(proc)
     assert rc == 0, output
     assert 'interrupted after' in output and 'Traceback' not in output
@@ -531,6 +479,7 @@ def test_replayed_heart_rate_drives_lockstep_patient(bench, tmp_path, sampling):
     patient = _patient(bench, 'patient', replayed=True)
     rc, log = bench.finish(patient, timeout=25.0)
     assert rc == 0, log
+    bench.spin_until(lambda: len(bg) >= MINUTES + 1, 5.0)
     assert '0 lockstep timeout(s)' in log and f"'heart_rate_accepted': {MINUTES}" in log, log
     rc, output = bench.finish(replay, timeout=5.0)
     assert rc == 0, output
@@ -550,6 +499,7 @@ def test_replayed_heart_rate_drives_lockstep_patient(bench, tmp_path, sampling):
     bg.clear()  # the same subscription hears the second run: the runs are sequential
     rc, log = bench.finish(_patient(bench, 'patient_alone', replayed=False), timeout=25.0)
     assert rc == 0, log
+    bench.spin_until(lambda: len(bg) >= MINUTES + 1, 5.0)
     alone = np.array([m.data for _, m in bg])
     assert len(alone) == MINUTES + 1 and np.ptp(alone) < 1.0
     end = EXERCISE[1]
@@ -584,7 +534,7 @@ def test_recorded_stream_drives_controller_open_loop(bench, tmp_path):
     # graph (--wait-for-graph) shows both ends at once, but measured, their matching may
     # take 2 s more (the first 15 answers were lost in 1 of 3 parallel runs).
     assert bench.spin_until(lambda: sub.get_publisher_count() >= 1, 15.0), \
-        bench.output(controller)
+        controller.output()
     proc = bench.replay(bag, '--rate', 3000, '--clock', 100, '--wait-for-subscribers', 1,
                         '--wait-for-graph', 'insulin/basal_rate:1:1')
     rc, output = bench.finish(proc, timeout=20.0)

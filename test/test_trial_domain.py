@@ -3,10 +3,7 @@
 The foreign node is a real rclpy process on the domain; the trials are real.
 """
 
-import os
-import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,30 +12,13 @@ import pytest
 from t1d_ap.processes import clean_shared_memory, domain_in_use, DomainReservation
 from t1d_ap.report import bag_traces
 from t1d_ap.scenario import load_scenario
+from t1d_ap.testing.processes import poll_until, Processes
 from t1d_ap.trial import run_trial, TrialFailed
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
-
-#: A user's own node: it publishes on cgm, so a trial in its domain would hear it.
-#: It leaves at once on SIGTERM: rclpy's own teardown can hang for many seconds under load
-#: (seen in CI), and the test is about the domain, not about that teardown.
-FOREIGN = '''
-import os
-import signal
-import rclpy
-from std_msgs.msg import Float64
-signal.signal(signal.SIGTERM, lambda *_: os._exit(0))
-rclpy.init()
-node = rclpy.create_node('users_own_node')
-node.create_publisher(Float64, 'cgm', 10)
-print('up', flush=True)
-try:
-    rclpy.spin(node)
-except BaseException:
-    pass
-'''
+SCRIPTS = Path(__file__).resolve().parent / 'scripts'
 
 
 @pytest.fixture
@@ -46,32 +26,16 @@ def foreign_domain(tmp_path):
     """Start a foreign node in a domain no trial holds; yield the domain id (lock released)."""
     with DomainReservation() as reservation:
         domain = reservation.domain_id
-    proc = _start_foreign(domain, tmp_path)
-    try:
+    with Processes(domain, tmp_path) as procs:
+        _start_foreign(procs)
         yield domain
-    finally:
-        _stop(proc)
 
 
-def _start_foreign(domain, tmp_path):
-    """Start the foreign node on `domain`; return its process once it is up."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path / 'ros'))
-    proc = subprocess.Popen([sys.executable, '-c', FOREIGN], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-    if proc.stdout.readline().strip() != 'up':
-        _stop(proc)
-        pytest.fail('the foreign node did not start')
+def _start_foreign(procs):
+    """Start the foreign node (scripts/foreign_node.py); return its process once it is up."""
+    proc = procs.start('users_own_node', [sys.executable, SCRIPTS / 'foreign_node.py'])
+    proc.wait_for_line('up', 60)
     return proc
-
-
-def _stop(proc):
-    """Stop the foreign node; SIGKILL if it is still there after 30 s."""
-    proc.terminate()
-    try:
-        proc.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 def _short(minutes=30):
@@ -85,15 +49,11 @@ def test_a_domain_with_a_participant_is_seen_at_once_and_free_after_it_left(tmp_
         domain = reservation.domain_id
         clean_shared_memory()
         assert domain_in_use(domain) == []
-        proc = _start_foreign(domain, tmp_path)
-        try:
+        with Processes(domain, tmp_path) as procs:
+            _start_foreign(procs)
             evidence = domain_in_use(domain)
             assert evidence and any('UDP ports' in e for e in evidence)
-        finally:
-            _stop(proc)
-        deadline = time.monotonic() + 10
-        while domain_in_use(domain) and time.monotonic() < deadline:
-            clean_shared_memory()
+        poll_until(lambda: not domain_in_use(domain), 10, step=clean_shared_memory)
         assert domain_in_use(domain) == []
 
 

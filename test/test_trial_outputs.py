@@ -4,7 +4,6 @@ Real trials (real node processes over DDS), real output directories and lock fil
 """
 
 import json
-import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -14,53 +13,22 @@ import pytest
 
 from t1d_ap.processes import OutputLock
 from t1d_ap.scenario import load_scenario
+from t1d_ap.testing.processes import wait_until
 from t1d_ap.trial import run_trial, time_limits, TrialFailed
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / 'scenarios'
-
-#: A controller that answers the first ``answers`` cgm samples and then falls silent.
-FALLS_SILENT = '''
-import rclpy
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from std_msgs.msg import Float64
+SCRIPTS = Path(__file__).resolve().parent / 'scripts'
+#: A controller that answers the first ``answers`` inputs and then falls silent.
+FALLS_SILENT = SCRIPTS / 'falls_silent.py'
 
 
-class FallsSilent(Node):
-    def __init__(self):
-        super().__init__('falls_silent')
-        self.left = self.declare_parameter('answers', 3).value
-        self.needed = self.declare_parameter('wait_for_subscribers', 0).value
-        self.pub = self.create_publisher(Float64, 'insulin/basal_rate', 100)
-        self.gate = self.create_timer(0.02, self.open_gate,
-                                      clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-    def open_gate(self):
-        if self.pub.get_subscription_count() >= self.needed:
-            self.gate.cancel()
-            self.create_subscription(Float64, 'cgm', self.on_cgm, 100)
-            self.create_subscription(Float64, 'meal/announcement', self.on_cgm, 100)
-
-    def on_cgm(self, msg):
-        if self.left > 0:
-            self.left -= 1
-            self.pub.publish(Float64(data=1.0))
-
-
-rclpy.init()
-try:
-    rclpy.spin(FallsSilent())
-except BaseException:
-    pass
-'''
-
-
-def _cli(*args, **kwargs):
-    return subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial', *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+def _cli(procs, name, *args):
+    """Start ``t1d-ap trial ARGS`` as process ``name`` (its stderr apart)."""
+    return procs.start(name, [sys.executable, '-m', 't1d_ap.cli', 'trial', *args],
+                       stderr_apart=True)
 
 
 def _short_file(tmp_path, minutes=40):
@@ -75,45 +43,37 @@ def _snapshot(out: Path) -> dict:
             if p.is_file() and p.name != '.t1d_ap_trial.lock'}
 
 
-def _wait_for(condition, timeout_s, what):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f'timed out waiting for {what}'
-        time.sleep(0.05)
-
-
-def test_a_concurrent_run_and_a_rerun_into_the_same_out_are_refused(tmp_path):
+def test_a_concurrent_run_and_a_rerun_into_the_same_out_are_refused(procs, tmp_path):
     """A second trial while the first runs, and a rerun after it, exit 2 with one line; the
     first run's failures.json, summary, logs and bag are left byte for byte."""
     scenario, out = _short_file(tmp_path), tmp_path / 'out'
-    first = _cli(scenario, '--out', out)
-    _wait_for(lambda: (out / 'adult001' / 'logs').exists() or first.poll() is not None, 60,
-              'the first run to start')
-    second = _cli(scenario, '--out', out, '--patients', 'child#001')
-    _, err = second.communicate(timeout=60)
-    assert second.returncode == 2
+    first = _cli(procs, 'first', scenario, '--out', out)
+    wait_until(lambda: (out / 'adult001' / 'logs').exists() or first.returncode is not None,
+               60, 'the first run to start')
+    second = _cli(procs, 'second', scenario, '--out', out, '--patients', 'child#001')
+    assert second.wait(60) == 2
+    err = second.errors()
     assert err.strip().count('\n') == 0 and 'another trial is writing there' in err
-    _, err_first = first.communicate(timeout=300)
-    assert first.returncode == 0, err_first
+    assert first.wait(300) == 0, first.errors()
     assert json.loads((out / 'failures.json').read_text()) == {}
     before = _snapshot(out)
     assert 'adult001/logs/virtual_patient.log' in before and 'summary.json' in before
-    rerun = _cli(scenario, '--out', out)
-    _, err = rerun.communicate(timeout=60)
-    assert rerun.returncode == 2
+    rerun = _cli(procs, 'rerun', scenario, '--out', out)
+    assert rerun.wait(60) == 2
+    err = rerun.errors()
     assert err.strip().count('\n') == 0
     assert 'holds an earlier run' in err and 'failures.json' in err and 'adult001' in err
     assert _snapshot(out) == before
 
 
-def test_a_held_out_directory_is_refused_at_once(tmp_path):
+def test_a_held_out_directory_is_refused_at_once(procs, tmp_path):
     """The lock is a real flock: held by another process, the CLI refuses before any node."""
     out = tmp_path / 'busy'
     with OutputLock(out):
         start = time.monotonic()
-        proc = _cli(_short_file(tmp_path), '--out', out)
-        _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 2 and 'another trial is writing there' in err
+        proc = _cli(procs, 'trial', _short_file(tmp_path), '--out', out)
+        status = proc.wait(60)
+    assert status == 2 and 'another trial is writing there' in proc.errors()
     assert time.monotonic() - start < 30
     assert not (out / 'adult001').exists()
 
@@ -141,15 +101,13 @@ def test_time_limits_scale_with_the_trial():
 def test_simulated_time_that_stops_fails_the_trial_within_the_progress_limit(tmp_path):
     """A controller that falls silent while the patient would wait 600 s per step: the
     orchestrator's watchdog ends the trial after the progress limit, not at the total."""
-    script = tmp_path / 'falls_silent.py'
-    script.write_text(FALLS_SILENT)
     day = load_scenario(SCENARIOS / 'day_24h.yaml')
     scenario = replace(day, duration_min=600)
     start = time.monotonic()
     with pytest.raises(TrialFailed, match=r'simulated time stopped at minute 15: no progress '
                                           r'for 10 s'):
-        run_trial(scenario, 'adult#001', tmp_path / 'out', controller_command=['python', script],
-                  stall_s=10.0,
+        run_trial(scenario, 'adult#001', tmp_path / 'out',
+                  controller_command=['python', FALLS_SILENT], stall_s=10.0,
                   extra_args={'virtual_patient': ['-p', 'lockstep_timeout_s:=600.0'],
                               'controller': ['-p', 'answers:=3']})
     assert time.monotonic() - start < 90
@@ -157,10 +115,8 @@ def test_simulated_time_that_stops_fails_the_trial_within_the_progress_limit(tmp
 
 def test_a_controller_that_does_not_answer_an_announcement_is_named(tmp_path):
     """The patient ends the trial at the first missing answer, naming it and the minute."""
-    script = tmp_path / 'no_meals.py'
-    script.write_text(FALLS_SILENT)
     scenario = replace(load_scenario(_short_file(tmp_path, minutes=60)),
-                       controller_command=('python', str(script)))
+                       controller_command=('python', str(FALLS_SILENT)))
     start = time.monotonic()
     # cgm at minutes 0, 5, 10, 15 (4 answers), then the announcement at 15 (meal at 20).
     with pytest.raises(TrialFailed) as failed:
