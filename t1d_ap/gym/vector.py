@@ -14,7 +14,6 @@ reward 0 (the action given for it is ignored).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.spaces import Box
@@ -27,29 +26,11 @@ from t1d_ap.gym.env import (
     spaces_for)
 from hr_publisher.profiles import HeartRateTrace
 from virtual_patient.model import (
-    advance, DEFAULT_SUBSTEPS, initial_state, N_INPUTS, parameter_matrix, S, simulate_batch, U)
+    DEFAULT_SUBSTEPS, initial_state, N_INPUTS, parameter_matrix, S, simulate_batch, U)
 from virtual_patient.params import P, patient_names
 from virtual_patient.pump import pump_params
 from virtual_patient.sensor import CGM, noise_seed, sensor_params
 from virtual_patient.simulator import build_inputs, Scenario
-
-#: From this many patients on, a step runs on numba's thread pool (simulate_batch); below it
-#: one thread is faster: waking the pool costs milliseconds on a busy 2-core machine.
-PARALLEL_MIN_ENVS = 256
-
-
-@numba.njit(cache=True)
-def _simulate_serial(x0, params, inputs, n_sub):
-    """simulate_batch on one thread: the same :func:`virtual_patient.model.advance` calls."""
-    n_pat, n_min = inputs.shape[0], inputs.shape[1]
-    out = np.empty((n_pat, n_min + 1, x0.shape[1]))
-    for k in range(n_pat):
-        x = x0[k].copy()
-        out[k, 0] = x
-        for t in range(n_min):
-            x, _ = advance(x, params[k], inputs[k, t], 1.0, n_sub)
-            out[k, t + 1] = x
-    return out
 
 
 class ExercisePatientVectorEnv(VectorEnv):
@@ -190,10 +171,9 @@ class ExercisePatientVectorEnv(VectorEnv):
         u[:, :, U.INSULIN] = basal[:, None] / 60.0
         u[:, 0, U.INSULIN] += bolus
         u = np.ascontiguousarray(u)
-        if n >= PARALLEL_MIN_ENVS:
-            states, _ = simulate_batch(self.x, self.params, u, DEFAULT_SUBSTEPS)
-        else:
-            states = _simulate_serial(self.x, self.params, u, DEFAULT_SUBSTEPS)
+        # Blocks of 16 patients (one block, one thread, below 17): the same numbers as stepping
+        # each patient through the session's advance (a test in test_batch_kernel).
+        states, _ = simulate_batch(self.x, self.params, u, DEFAULT_SUBSTEPS)
         # The last step of an episode may be shorter than step_min.
         steps = np.minimum(k, self.minutes - self.minute)
         bg = states[:, :, S.GP] / self.params[:, P.VG, None]
