@@ -17,14 +17,16 @@ JOBS ?= 2
 
 setup: $(STAMP)
 
+# The last step compiles the model's numba kernels into their on-disk cache once (about 40 s
+# cold), as pip compiles .pyc: otherwise every first process (a node, a test worker) compiles
+# them again.
+
 $(STAMP): requirements/runtime.txt requirements/test.txt requirements/constraints.txt setup.py package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --disable-pip-version-check --upgrade pip==26.3
 	$(BIN)/python -m pip install -q --disable-pip-version-check \
 	    -r requirements/runtime.txt -r requirements/test.txt -c requirements/constraints.txt
 	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
-	# Compile the model's numba kernels into their on-disk cache once (about 40 s cold), as pip
-	# compiles .pyc: otherwise every first process (a node, a test worker) compiles them again.
 	$(BIN)/python -m virtual_patient.model
 	touch $(STAMP)
 

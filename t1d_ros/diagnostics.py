@@ -35,8 +35,13 @@ def diagnostic_array(node, statuses) -> DiagnosticArray:
 def log_counted(node, n: int, message: str, error: bool = False) -> None:
     """Log the first and every 100th occurrence of a problem: a flood must not flood the log."""
     if n == 1 or n % 100 == 0:
-        log = node.get_logger().error if error else node.get_logger().warning
-        log(f'{message} (x{n})')
+        # Two call sites, not one call of a chosen method: rclpy keys a logging context by its
+        # caller's line and raises ValueError when one line logs at a second severity, which
+        # killed a controller that had logged a counted warning and then a counted error.
+        if error:
+            node.get_logger().error(f'{message} (x{n})')
+        else:
+            node.get_logger().warning(f'{message} (x{n})')
 
 
 class Reporter:

@@ -255,7 +255,7 @@ def benches(tmp_path):
     yield make
     for b in made:
         b.close()
-        assert b.proc.returncode == 0, f'node exit status {b.proc.returncode}'
+        assert b.proc.returncode == 0, f'node exit status {b.proc.returncode}:\n{b.proc.tail(20)}'
 
 
 @pytest.fixture

@@ -24,10 +24,12 @@ from rosbags.highlevel import AnyReader
 from t1d_ap.processes import DOMAIN_LOCK_DIR
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import recorded_topics, run_trial, STOP, TrialFailed
+from t1d_ap.testing.processes import wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = Path(__file__).resolve().parent / 'scripts'
 SCENARIOS = ROOT / 'scenarios'
 #: Not compared: the nodes report problems on /diagnostics at most every 0.5 s of wall time
 #: with wall-clock header stamps, so how many messages and which stamps depend on the machine.
@@ -76,14 +78,6 @@ def _minute(progress: Path) -> int:
         return int(progress.read_text())
     except (OSError, ValueError):
         return -1
-
-
-def _wait_for(condition, timeout_s: float, what: str):
-    """Poll ``condition`` until it is true; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f'timed out waiting for {what}'
-        time.sleep(0.05)
 
 
 def _domain_held(domain_id: int) -> bool:
@@ -162,31 +156,8 @@ def test_in_one_process_a_message_is_queued_when_publish_returns(ros_domain):
     So the controller's bolus, sent before its basal, is queued at the patient when the basal
     is; nothing it sent comes later.
     """
-    code = f'''
-import time
-import rclpy
-from std_msgs.msg import Float64
-from t1d_ros.qos import RELIABLE, RELIABLE_INPUT
-from t1d_ros.run import take_one
-rclpy.init(domain_id={ros_domain})
-pub_node, sub_node = rclpy.create_node('controller'), rclpy.create_node('patient')
-bolus = pub_node.create_publisher(Float64, 'insulin/bolus', RELIABLE)
-basal = pub_node.create_publisher(Float64, 'insulin/basal_rate', RELIABLE)
-subs = [sub_node.create_subscription(Float64, t, lambda m: None, RELIABLE_INPUT)
-        for t in ('insulin/bolus', 'insulin/basal_rate')]
-deadline = time.monotonic() + 20
-while min(bolus.get_subscription_count(), basal.get_subscription_count()) < 1:
-    assert time.monotonic() < deadline, 'no match'
-    time.sleep(0.01)
-got = []
-for i in range(200):
-    bolus.publish(Float64(data=float(i)))
-    basal.publish(Float64(data=float(i) + 0.5))
-    got.append([None if (m := take_one(s)) is None else m[0].data for s in subs])
-print(sum(g == [float(i), i + 0.5] for i, g in enumerate(got)))
-'''
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         timeout=60, env=dict(os.environ, ROS_DOMAIN_ID=str(ros_domain)))
+    out = subprocess.run([sys.executable, str(SCRIPTS / 'publish_returns_probe.py'),
+                          str(ros_domain)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[-1] == '200'
 
@@ -197,50 +168,8 @@ def test_the_executor_contains_a_callback_error_in_its_node_and_ends_on_a_refusa
     A ConfigurationError (a node refusing to go on, like hr_publisher on the wall clock while a
     simulation runs) still ends the run, naming the node.
     """
-    code = f'''
-import time
-import rclpy
-from std_msgs.msg import Float64
-from t1d_ap.single_process import trial_executor
-from t1d_ros.errors import ConfigurationError
-from t1d_ros.qos import RELIABLE
-from t1d_ros.run import spin_once
-rclpy.init(domain_id={ros_domain})
-talker, bad, good = (rclpy.create_node(n) for n in ('talker', 'bad', 'good'))
-reported = []
-bad.report_callback_error = reported.append
-pub = talker.create_publisher(Float64, 'x', RELIABLE)
-seen = []
-
-def fail(msg):
-    if msg.data > 1.0:
-        raise ConfigurationError('refused')
-    raise ZeroDivisionError('bug')
-bad.create_subscription(Float64, 'x', fail, RELIABLE)
-good.create_subscription(Float64, 'x', lambda m: seen.append(m.data), RELIABLE)
-rounds = []
-executor = trial_executor(lambda: rounds.append(1))
-for node in (talker, bad, good):
-    executor.add_node(node)
-deadline = time.monotonic() + 20
-while pub.get_subscription_count() < 2:
-    assert time.monotonic() < deadline, 'no match'
-    time.sleep(0.01)
-pub.publish(Float64(data=1.0))
-deadline = time.monotonic() + 20
-while not (seen and reported):   # the executor's nodes are a set: either may come first
-    assert time.monotonic() < deadline, 'not served'
-    assert spin_once(executor, talker, 0.05)   # contained by its own node, not the caller
-print(bad.callback_errors, getattr(talker, 'callback_errors', 0), repr(reported[0]))
-pub.publish(Float64(data=2.0))
-try:
-    for _ in range(100):
-        spin_once(executor, talker, 0.05)
-except ConfigurationError as exc:
-    print('ended:', exc.node_name, exc, len(rounds) > 0)
-'''
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run([sys.executable, str(SCRIPTS / 'executor_containment_probe.py'),
+                          str(ros_domain)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
     assert lines[0] == "1 0 ZeroDivisionError('bug')"
@@ -263,7 +192,7 @@ def test_a_stop_request_leaves_a_readable_bag_and_the_domain_reserved_meanwhile(
     out = tmp_path / 'out'
     trial = _Background(_day(1440), 'adult#001', out, single_process=True)
     try:
-        _wait_for(lambda: _minute(out / 'adult001' / 'progress') >= 100, 120, 'sim minute 100')
+        wait_until(lambda: _minute(out / 'adult001' / 'progress') >= 100, 120, 'sim minute 100')
         pid = _process_of(out)
         env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
         domain = int(next(v for v in env if v.startswith(b'ROS_DOMAIN_ID='))[14:])
@@ -287,20 +216,20 @@ def test_a_frozen_process_is_caught_by_the_stall_watchdog(tmp_path):
     """Simulated time that stops (the process frozen): failed after the stall limit, killed."""
     out = tmp_path / 'out'
     trial = _Background(_day(1440), 'adult#001', out, single_process=True, stall_s=2.0)
-    _wait_for(lambda: _minute(out / 'adult001' / 'progress') >= 50, 120, 'sim minute 50')
+    wait_until(lambda: _minute(out / 'adult001' / 'progress') >= 50, 120, 'sim minute 50')
     pid = _process_of(out)
     os.kill(pid, signal.SIGSTOP)
     result = trial.join(30)
     assert isinstance(result, TrialFailed), result
     assert 'simulated time stopped at minute' in str(result)
-    _wait_for(lambda: _process_of(out) is None, 10, 'the process to be killed')
+    wait_until(lambda: _process_of(out) is None, 10, 'the process to be killed')
 
 
 def test_a_crashed_process_fails_the_trial_with_its_status(tmp_path):
     """The process dies mid-run (SIGKILL, as the OOM killer would): a clear failure, no hang."""
     out = tmp_path / 'out'
     trial = _Background(_day(1440), 'adult#001', out, single_process=True)
-    _wait_for(lambda: _minute(out / 'adult001' / 'progress') >= 50, 120, 'sim minute 50')
+    wait_until(lambda: _minute(out / 'adult001' / 'progress') >= 50, 120, 'sim minute 50')
     os.kill(_process_of(out), signal.SIGKILL)
     result = trial.join(20)
     assert isinstance(result, TrialFailed), result

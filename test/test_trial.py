@@ -19,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from t1d_ap.report import bag_traces
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import run_trial, TrialFailed
+from t1d_ap.testing.processes import wait_until
 from virtual_patient.params import get_patient
 from virtual_patient.simulator import simulate
 
@@ -142,14 +143,6 @@ def test_a_child_that_dies_ends_the_trial_with_a_clear_message(tmp_path):
     assert not _our_node_processes(tmp_path)
 
 
-def _wait_for(condition, timeout_s: float, what: str):
-    """Poll ``condition`` until it is true; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f'timed out waiting for {what}'
-        time.sleep(0.05)
-
-
 def _sim_minute(progress: Path) -> int:
     """Return the simulated minute the patient last wrote (its progress file), or -1."""
     try:
@@ -172,7 +165,7 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     bag = out / 'adult001' / 'bag'
     # Simulated time has run (10 sim-minutes a second at 600 x) past a few CGM samples.
-    _wait_for(lambda: _sim_minute(out / 'adult001' / 'progress') >= 40, 90, 'sim minute 40')
+    wait_until(lambda: _sim_minute(out / 'adult001' / 'progress') >= 40, 90, 'sim minute 40')
     proc.send_signal(sig)
     start = time.monotonic()
     stdout, stderr = proc.communicate(timeout=10)
@@ -193,10 +186,10 @@ def test_sigkill_of_the_orchestrator_leaves_no_node_and_the_next_run_starts_clea
                              str(SCENARIOS / 'day_24h.yaml'), '--patients', 'adult#001',
                              '--speed', '60', '--out', str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_for(lambda: _sim_minute(out / 'adult001' / 'progress') >= 2, 90, 'sim minute 2')
+    wait_until(lambda: _sim_minute(out / 'adult001' / 'progress') >= 2, 90, 'sim minute 2')
     proc.kill()
     proc.wait(timeout=10)
-    _wait_for(lambda: not _our_node_processes(out), 10, 'the nodes to stop')
+    wait_until(lambda: not _our_node_processes(out), 10, 'the nodes to stop')
     with AnyReader([out / 'adult001' / 'bag']) as reader:
         assert sum(c.msgcount for c in reader.connections) > 0
     run = run_trial(_short(minutes=30), 'adult#001', tmp_path / 'next')
