@@ -12,12 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import get_typestore, Stores
 
 from t1d_ap import trial
 from t1d_ap.processes import child_environment, Child, stop_all
 from t1d_ap.scenario import load_scenario
+from t1d_ap.testing.bags import decoded_streams
 from t1d_ap.trial import (
     ap_controller_endpoints, Endpoints, graph_contract, run_trial, TrialFailed)
 from virtual_patient.params import get_patient
@@ -40,12 +39,8 @@ def _scenario_file(tmp_path, minutes=60, bout=True):
 
 
 def _messages(bag):
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    out = {}
-    with AnyReader([bag], default_typestore=typestore) as reader:
-        for conn, _t, raw in reader.messages():
-            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
-    return out
+    return {topic: [msg for _, msg in messages]
+            for topic, messages in decoded_streams(bag).items()}
 
 
 def _trial_cli(tmp_path, command, minutes=60, bout=True):

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
 
 from t1d_ap.processes import DOMAIN_LOCK_DIR
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import recorded_topics, run_trial, STOP, TrialFailed
+from t1d_ap.testing.bags import decoded_streams, message_counts
 from t1d_ap.testing.processes import wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -57,13 +57,8 @@ def _plain(value):
 
 def _streams(bag: Path) -> dict:
     """Return {topic: [(sim-time stamp ns, decoded message)]} of every topic in the bag."""
-    got: dict = {}
-    with AnyReader([bag]) as reader:
-        for conn in reader.connections:
-            got.setdefault(conn.topic, [])
-        for conn, stamp, raw in reader.messages():
-            got[conn.topic].append((stamp, _plain(reader.deserialize(raw, conn.msgtype))))
-    return got
+    return {topic: [(stamp, _plain(msg)) for stamp, msg in messages]
+            for topic, messages in decoded_streams(bag).items()}
 
 
 def _process_of(out: Path):
@@ -206,8 +201,7 @@ def test_a_stop_request_leaves_a_readable_bag_and_the_domain_reserved_meanwhile(
     assert isinstance(result, TrialFailed) and 'interrupted' in str(result)
     assert not _domain_held(domain)
     assert (out / 'adult001' / 'bag' / 'metadata.yaml').exists()   # closed, not repaired
-    with AnyReader([out / 'adult001' / 'bag']) as reader:
-        counts = {c.topic: c.msgcount for c in reader.connections}
+    counts = message_counts(out / 'adult001' / 'bag')
     assert counts['/bg'] >= 100 and counts['/cgm'] >= 20
     assert _process_of(out) is None
 

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
 
 from t1d_ap.report import bag_traces
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import run_trial, TrialFailed
+from t1d_ap.testing.bags import message_counts, raw_streams
 from t1d_ap.testing.processes import wait_until
 from virtual_patient.params import get_patient
 from virtual_patient.simulator import simulate
@@ -87,17 +87,6 @@ _NODE_TOPICS = ('/heart_rate', '/cgm', '/bg', '/insulin/basal_rate', '/insulin/b
                 '/meal/announcement', '/clock', '/patient/profile')
 
 
-def _bytes(bag, end_min):
-    """Return {topic: [raw message]} of the bag's messages stamped before ``end_min``."""
-    got = {t: [] for t in _NODE_TOPICS}
-    with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic in _NODE_TOPICS]
-        for conn, stamp, raw in reader.messages(connections=conns):
-            if stamp < end_min * 60 * 10**9:
-                got[conn.topic].append(bytes(raw))
-    return got
-
-
 def test_heart_rate_known_ahead_changes_no_byte_of_the_trial(tmp_path):
     """The protocol without round trips gives the bag of the one with a round trip a minute.
 
@@ -119,7 +108,7 @@ def test_heart_rate_known_ahead_changes_no_byte_of_the_trial(tmp_path):
     hr_log = (new.out_dir / 'logs' / 'hr_publisher.log').read_text()
     assert 'published on heart_rate/ahead' in hr_log
     # The answer to the last sample may come after the patient has gone: minutes < 150 only.
-    a, b = _bytes(old.bag_path, 150), _bytes(new.bag_path, 150)
+    a, b = (raw_streams(r.bag_path, _NODE_TOPICS, 150 * 60 * 10**9) for r in (old, new))
     assert len(a['/heart_rate']) == 150 and len(a['/hypo/prediction']) == 30
     assert len(set(a['/heart_rate'])) > 20   # noise and a bout: the heart rate moves
     for topic in _NODE_TOPICS:
@@ -171,8 +160,7 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
     stdout, stderr = proc.communicate(timeout=10)
     assert time.monotonic() - start < 5.0
     assert proc.returncode == 128 + sig, stderr.decode()
-    with AnyReader([bag]) as reader:
-        counts = {c.topic: c.msgcount for c in reader.connections}
+    counts = message_counts(bag)
     # Everything published up to the signal is in the bag: minute 40 was reached before it.
     assert counts['/bg'] >= 40 and counts['/clock'] > 0
     assert not _our_node_processes(out)
@@ -190,8 +178,7 @@ def test_sigkill_of_the_orchestrator_leaves_no_node_and_the_next_run_starts_clea
     proc.kill()
     proc.wait(timeout=10)
     wait_until(lambda: not _our_node_processes(out), 10, 'the nodes to stop')
-    with AnyReader([out / 'adult001' / 'bag']) as reader:
-        assert sum(c.msgcount for c in reader.connections) > 0
+    assert sum(message_counts(out / 'adult001' / 'bag').values()) > 0
     run = run_trial(_short(minutes=30), 'adult#001', tmp_path / 'next')
     assert len(bag_traces(run.bag_path)['bg'][1]) == 31
 
