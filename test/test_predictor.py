@@ -166,9 +166,14 @@ def test_benchmark_reports_microseconds():
     assert 0.0 < ns < 1e6   # generous: slow CI machines; the typical cost is microseconds
 
 
-def test_step_response_helper_matches():
-    np.testing.assert_allclose(step_response(K, T, TAU, [0, 15, 30], A),
-                               _closed_form([0, 15, 30]))
+def test_step_response_equals_scipys_simulation_of_the_transfer_function():
+    """G(s) = -K e^{-s tau} / (T s + 1), integrated by scipy (not our formula): the delay as
+    a step that starts at tau, the lag as scipy's state-space solution."""
+    from scipy import signal
+    t = np.arange(0.0, 400.0, 0.5)
+    u = np.where(t >= TAU, A, 0.0)
+    _, y, _ = signal.lsim(signal.lti([-K], [T, 1.0]), u, t, interp=False)
+    np.testing.assert_allclose(step_response(K, T, TAU, t, A), y, atol=1e-9 * K * A)
 
 
 # -- post-exercise model, dead zone, bout length, doses (issue 11) ---------------------------
