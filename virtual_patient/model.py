@@ -927,23 +927,8 @@ def advance_v1(x, p, u, dt_min, n_sub):
 def simulate_batch_v1(x0, params, inputs, n_sub):
     """Integrate many patients like :func:`simulate_batch`, through :func:`advance_v1` (baseline).
 
-    Parameters
-    ----------
-    x0 : ndarray, shape (n, N_STATES)
-        Initial states.
-    params : ndarray, shape (n, N_PARAMS)
-        Parameter rows (:func:`virtual_patient.params.model_parameters`).
-    inputs : ndarray, shape (n, M, N_INPUTS)
-        Inputs of minute t = 0..M-1, held over [t, t+1).
-    n_sub : int
-        RK4 sub-steps per minute.
-
-    Returns
-    -------
-    states : ndarray, shape (n, M + 1, N_STATES)
-        Row t is the state at the start of minute t.
-    saturated_minutes : ndarray, shape (n,)
-        Minutes in which the Km0 factor was saturated.
+    Arguments and returns as :func:`simulate_batch` (kept for the benchmark and the accuracy
+    tests: the kernel before issue 13).
     """
     n_pat, n_min = inputs.shape[0], inputs.shape[1]
     out = np.empty((n_pat, n_min + 1, x0.shape[1]))
