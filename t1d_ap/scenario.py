@@ -21,6 +21,7 @@ import reprlib
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ap_controller.parameters import PARAMETERS
 from ap_controller.controller_params import REDUCTION_TIMINGS
@@ -30,7 +31,9 @@ from t1d_ap import scenario_random
 from t1d_ap.safe_yaml import load_bounded, YamlInputError
 from t1d_common.records import Bout, Dose, Meal
 from virtual_patient.exercise import ExerciseParams
-from virtual_patient.simulator import Scenario
+
+if TYPE_CHECKING:
+    from virtual_patient.simulator import Scenario
 
 SCHEMA_VERSION = 1
 STRATEGIES = ('none', 'basal_reduction', 'predictive')
@@ -152,6 +155,8 @@ class TrialScenario:
 
     def open_loop_scenario(self, cr_g_per_u: float) -> Scenario:
         """Return the batch-simulator scenario of this protocol with meal boluses carbs/CR."""
+        # Imported here: the simulator brings numba, which the orchestrator does not need.
+        from virtual_patient.simulator import Scenario
         boluses = tuple(Dose(max(m.t_min - m.announce_lead_min, 0), m.grams / cr_g_per_u)
                         for m in self.meals if m.bolus)
         return Scenario(minutes=self.duration_min,

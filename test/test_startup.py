@@ -45,19 +45,19 @@ def test_the_command_line_parser_imports_no_heavy_package():
 
 def test_the_trial_command_defers_the_report_and_cluster_packages():
     # What `t1d-ap trial` imports before its nodes start: no plotting, no bag reader, no Dask
-    # (the report's modules come in a thread once simulated time runs).
+    # (the report's modules come in a thread once simulated time runs), no model kernels.
     assert _imported('''
         import t1d_ap.trial_cmd, t1d_ap.trial, t1d_ap.processes
         from virtual_patient.params import resolve_patients
-    ''') & {'matplotlib', 'rosbags', 'dask', 'distributed', 'pandas', 'PIL', 'mcap'} == set()
+    ''') & {'matplotlib', 'rosbags', 'dask', 'distributed', 'pandas', 'PIL', 'mcap',
+            'numba', 'scipy'} == set()
 
 
 @pytest.mark.parametrize('module, allowed', [
     ('t1d_ap.recorder', {'rclpy', 'rosbags'}),
     ('hr_publisher.node', {'rclpy'}),
-    # The plant and (through the therapy table, today) the controller import numba and,
-    # through it, scipy.
-    ('ap_controller.node', {'rclpy', 'numba', 'scipy'}),
+    # Only the plant steps the model: numba (and, through it, scipy) is its alone.
+    ('ap_controller.node', {'rclpy'}),
     ('virtual_patient.node', {'rclpy', 'numba', 'scipy'}),
 ])
 def test_each_node_process_imports_only_what_it_runs(module, allowed):

@@ -88,18 +88,16 @@ numbers are not taken from a source as they stand):
    ~4 mg/kg/min (more for the patients with the paper's largest betas), more than measured in T1D.
 
 Within one model step u_hr is held constant (zero-order hold), so h, theta/s and w have exact
-exponential solutions (:func:`exercise_at`, :func:`bench_exercise_at`); the integrator uses them
-for every Runge-Kutta stage instead of integrating these states numerically (bench: Y as well).
+exponential solutions (:func:`exercise_decayed`, :func:`bench_exercise_decayed`, from the decay
+factors of the elapsed time); the integrator (:mod:`virtual_patient.model`) uses them for every
+Runge-Kutta stage instead of integrating these states numerically (bench: Y as well).
 The hepatic stages m1..m4 and the shadow glucose depend on glucose and are integrated with the
 other states.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numba
 
 # Paper, table "Parameter beta": patients 1..9 (bpm^-1). The printed median 0.0046 is a typo for
 # 0.0446 (the median of the nine values); every patient beyond the nine takes that median.
@@ -221,14 +219,12 @@ def activation(u_hr, hr_reserve_bpm, r50, hill_n):
     return xn / (1.0 + xn)
 
 
-@numba.njit(cache=True, inline='always')
 def theta_rate(u_hr, tau_theta):
     """Return the paper's (phi, rate) of theta for u_hr (bpm): phi = u/(1+u), 1/min."""
     phi = u_hr / (1.0 + u_hr)
     return phi, phi + 1.0 / tau_theta
 
 
-@numba.njit(cache=True, inline='always')
 def exercise_decayed(h0, theta0, w0, u_hr, exercising, phi, rate, eh, eth, ew):
     """Return the paper's (h, theta, w) from the decay factors of an elapsed time s.
 
@@ -242,18 +238,6 @@ def exercise_decayed(h0, theta0, w0, u_hr, exercising, phi, rate, eh, eth, ew):
     return h, theta, w
 
 
-@numba.njit(cache=True, inline='always')
-def exercise_at(s, h0, theta0, w0, u_hr, exercising, tau_h, tau_theta, kappa):
-    """Return the paper's (h, theta, w) a time ``s`` (min) after (h0, theta0, w0), u_hr held.
-
-    ``exercising`` (0 or 1) selects w = u_hr (during exercise) or its exponential decay (after).
-    """
-    phi, rate = theta_rate(u_hr, tau_theta)
-    return exercise_decayed(h0, theta0, w0, u_hr, exercising, phi, rate, math.exp(-s / tau_h),
-                            math.exp(-rate * s), math.exp(-kappa * s))
-
-
-@numba.njit(cache=True, inline='always')
 def bench_exercise_decayed(h0, sens0, w0, ua, gain, tau_s, eh, es, ew):
     """Return the bench (h, s, w) from the decay factors of an elapsed time s (all tabulable).
 
@@ -264,13 +248,3 @@ def bench_exercise_decayed(h0, sens0, w0, ua, gain, tau_s, eh, es, ew):
     sens = s_inf + (sens0 - s_inf) * es
     w = ua + (w0 - ua) * ew
     return h, sens, w
-
-
-@numba.njit(cache=True, inline='always')
-def bench_exercise_at(s, h0, sens0, w0, ua, tau_h, tau_s, kappa, gain):
-    """Return the bench (h, s, w) a time ``s`` (min) after (h0, sens0, w0), ``ua`` held.
-
-    ``ua = a(u_hr) u_hr`` is the activated deviation (bpm); ``gain`` is A (per bpm min).
-    """
-    return bench_exercise_decayed(h0, sens0, w0, ua, gain, tau_s, math.exp(-s / tau_h),
-                                  math.exp(-s / tau_s), math.exp(-kappa * s))

@@ -17,8 +17,8 @@ compartments in series (Hovorka et al., Physiol Meas 2004;25:905) with time-to-p
 ``DEXTROSE_TMAX_MIN`` (:mod:`virtual_patient.params`), Ra = f Qdex2 / (t_max BW).
 
 Numerics: the exercise states h, theta/s, w have exact solutions under a constant u_hr
-(:func:`virtual_patient.exercise.exercise_at`,
-:func:`~virtual_patient.exercise.bench_exercise_at`),
+(:func:`virtual_patient.exercise.exercise_decayed`,
+:func:`~virtual_patient.exercise.bench_exercise_decayed`),
 used at every Runge-Kutta stage; the other states are integrated with classical RK4 with
 ``n_sub`` sub-steps per interval (default 2, 0.5 min at a 1-min interval; the fastest rate in
 the population is about 1.2 1/min). Two sub-steps stay within 0.06 mg/dL of four (the step
@@ -52,15 +52,16 @@ from numba import types
 from numba.extending import intrinsic
 
 from virtual_patient.exercise import (
-    activation, bench_exercise_at, bench_exercise_decayed, DEFAULT_EXERCISE_MODEL, exercise_at,
-    exercise_decayed, theta_rate)
+    activation, bench_exercise_decayed, DEFAULT_EXERCISE_MODEL, exercise_decayed, theta_rate)
 from virtual_patient.glucagon import (
     egp_glucagon_term, glucagon_derivatives, hepatic_insulin_factor)
 from virtual_patient.params import (
     initial_state_table, model_parameters, N_PARAMS, N_TABLE_STATES, P, Patient, PMOL_PER_U)
 
 DEFAULT_SUBSTEPS = 2
-# The glucagon module is plain Python (scalar arithmetic); compile it into the right-hand side
+# The glucagon and exercise modules are plain Python (scalar arithmetic), so that a process that
+# does not step the model (the controller, the orchestrator) never imports numba (about 0.8 s);
+# compile them into the right-hand side
 # (numpy's error model: a division by zero gives inf, not a branch that stops vectorisation),
 # and as it was into the kept v1 kernel.
 _glucagon_rhs = numba.njit(inline='always', error_model='numpy')(glucagon_derivatives)
@@ -71,6 +72,9 @@ _glucagon_rhs_v1 = numba.njit(inline='always')(glucagon_derivatives)
 _glucagon_egp_v1 = numba.njit(inline='always')(egp_glucagon_term)
 _hepatic_insulin_v1 = numba.njit(inline='always')(hepatic_insulin_factor)
 _activation_v1 = numba.njit(inline='always')(activation)
+_theta_rate = numba.njit(inline='always')(theta_rate)
+_exercise_decayed = numba.njit(inline='always')(exercise_decayed)
+_bench_exercise_decayed = numba.njit(inline='always')(bench_exercise_decayed)
 
 
 class S(IntEnum):
@@ -533,17 +537,17 @@ def _step(B, n, dt_min, n_sub, dec, sig, saturated):
                                         B[_PA + P.R50 * _L + k], B[_PA + P.HILL_N * _L + k])
             w_start = _max(ua, w0)  # w moves monotonically from w0 towards ua over the step
             for m in range(rows):
-                sig[0, m, k], sig[1, m, k], sig[2, m, k] = bench_exercise_decayed(
+                sig[0, m, k], sig[1, m, k], sig[2, m, k] = _bench_exercise_decayed(
                     h0, th0, w0, ua, B[_PA + P.SENS_GAIN * _L + k], B[_PA + P.TAU_THETA * _L + k],
                     dec[0, m, k], dec[1, m, k], dec[2, m, k])
         else:
             w_start = u_hr if ex > 0.5 else w0
-            phi, rate = theta_rate(u_hr, B[_PA + P.TAU_THETA * _L + k])
+            phi, rate = _theta_rate(u_hr, B[_PA + P.TAU_THETA * _L + k])
             for m in range(rows):
                 # At rest theta decays at the tabulated rate; u_hr > 0 changes the rate.
                 eth = (dec[1, m, k] if u_hr == 0.0
                        else math.exp(-rate * _stage_time(m, dt, n_sub, dt_min)))
-                sig[0, m, k], sig[1, m, k], sig[2, m, k] = exercise_decayed(
+                sig[0, m, k], sig[1, m, k], sig[2, m, k] = _exercise_decayed(
                     h0, th0, w0, u_hr, ex, phi, rate, dec[0, m, k], eth, dec[2, m, k])
         if 1.0 - B[_PA + P.EPS * _L + k] * w_start < B[_PA + P.KM0_FACTOR_MIN * _L + k]:
             saturated[k] += 1.0
@@ -854,9 +858,13 @@ def _rhs_v1(x, p, u, h, theta, w, dx):
 
 @numba.njit(cache=True, inline='always')
 def _signals_at(s, h0, th0, w0, u_hr, ex, ua, bench, tau_h, tau_th, kappa, gain):
+    """Return the exercise signals a time ``s`` (min) after (h0, th0, w0), the input held."""
     if bench:
-        return bench_exercise_at(s, h0, th0, w0, ua, tau_h, tau_th, kappa, gain)
-    return exercise_at(s, h0, th0, w0, u_hr, ex, tau_h, tau_th, kappa)
+        return _bench_exercise_decayed(h0, th0, w0, ua, gain, tau_th, math.exp(-s / tau_h),
+                                       math.exp(-s / tau_th), math.exp(-kappa * s))
+    phi, rate = _theta_rate(u_hr, tau_th)
+    return _exercise_decayed(h0, th0, w0, u_hr, ex, phi, rate, math.exp(-s / tau_h),
+                             math.exp(-rate * s), math.exp(-kappa * s))
 
 
 @numba.njit(cache=True)
