@@ -56,9 +56,10 @@ def test_the_trial_command_defers_the_report_and_cluster_packages():
 @pytest.mark.parametrize('module, allowed', [
     ('t1d_ap.recorder', {'rclpy', 'rosbags'}),
     ('hr_publisher.node', {'rclpy'}),
-    # Only the plant steps the model: numba (and, through it, scipy) is its alone.
+    # Only the plant steps the model, and it imports numba (and, through it, scipy) in its
+    # constructor, once its endpoints exist and discovery runs.
     ('ap_controller.node', {'rclpy'}),
-    ('virtual_patient.node', {'rclpy', 'numba', 'scipy'}),
+    ('virtual_patient.node', {'rclpy'}),
 ])
 def test_each_node_process_imports_only_what_it_runs(module, allowed):
     assert _imported(f'import {module}') <= allowed

@@ -34,13 +34,11 @@ from t1d_ros.qos import (
 from t1d_ros.run import run_node, spin_once, take_queued
 from virtual_patient.exercise import check_exercise_model
 from virtual_patient.hr_baseline import RestingHeartRateEstimator
-from virtual_patient.model import S
 from virtual_patient.parameters import MODES, SESSION, SPECS
 from virtual_patient.params import get_patient
 from virtual_patient.pump import pump_params
 from virtual_patient.sensor import sensor_params
-from virtual_patient.session import (
-    doses_from_arrays, meals_from_arrays, PatientSession, SessionConfig)
+from virtual_patient.session_config import doses_from_arrays, meals_from_arrays, SessionConfig
 
 #: Layout label of ``exercise/state``: the exercise states of the model, in this order.
 EXERCISE_STATE_LABEL = 'h_bpm,theta,w_bpm'
@@ -112,9 +110,6 @@ class VirtualPatient(Node):
             sensor=sensor_params(p['sensor']), pump=pump_params(p['pump'], **limits),
             **{name: spec.core_value(p[name]) for name, spec in SESSION.items()})
         check_exercise_model(config.exercise_model)
-        self.session = PatientSession(patient, config,
-                                      iob_fn=delivered_bolus_iob if 'max_iob_u' in limits
-                                      else None)
         # No HR_b given: estimate it from the heart rate itself (virtual_patient.hr_baseline).
         window = p['hr_b_window_min']
         self._hr_b_estimator = (RestingHeartRateEstimator(window_min=window,
@@ -129,8 +124,6 @@ class VirtualPatient(Node):
         self.pub_announce = quiet_publisher(self, Float64, 'meal/announcement', qos)
         self.pub_exercise = quiet_publisher(self, Float64MultiArray, 'exercise/state', qos)
         self.pub_profile = quiet_publisher(self, String, 'patient/profile', LATCHED)
-        self._profile = json.dumps(therapy_profile(patient,
-                                                   self.session.programmed_basal_u_per_h))
         self.pub_diag = quiet_publisher(self, DiagnosticArray, '/diagnostics', qos)
         self.pub_clock = (quiet_publisher(self, Clock, '/clock', qos)
                           if self.mode != 'realtime' else None)
@@ -158,10 +151,19 @@ class VirtualPatient(Node):
         self._flushed = 0.0
         self.timeouts = 0
         self.clock_repeats = 0
-        # The model's first step would compile (20-30 s on a loaded machine with a cold numba
-        # cache) once simulated time runs, where a supervisor counts it as a stall: compile now,
-        # while the graph forms (DDS discovery runs in its own threads).
+        # The endpoints exist, so DDS discovery (its own threads) runs from here on. Only now
+        # import the model (numba, about 0.8 s) and load its kernels (about 0.9 s from the cache;
+        # a cold compile, 20-30 s on a loaded machine, would count as a stall once simulated
+        # time runs): both overlap the graph forming instead of delaying it.
         compiling = time.monotonic()
+        from virtual_patient.model import S
+        from virtual_patient.session import PatientSession
+        self._exercise_rows = (S.H, S.THETA, S.W)
+        self.session = PatientSession(patient, config,
+                                      iob_fn=delivered_bolus_iob if 'max_iob_u' in limits
+                                      else None)
+        self._profile = json.dumps(therapy_profile(patient,
+                                                   self.session.programmed_basal_u_per_h))
         self.session.warm_up()
         self.get_logger().info(f'{patient.name}: {self.mode} mode, {self.duration_min} min, '
                                f'basal {self.session.programmed_basal_u_per_h:.3f} U/h '
@@ -255,7 +257,7 @@ class VirtualPatient(Node):
         """Publish this minute's outputs; return how many answers the controller owes."""
         s = self.session
         self.pub_bg.publish(Float64(data=s.bg_mgdl))
-        state = Float64MultiArray(data=[float(s.x[S.H]), float(s.x[S.THETA]), float(s.x[S.W])])
+        state = Float64MultiArray(data=[float(s.x[i]) for i in self._exercise_rows])
         state.layout.dim = [MultiArrayDimension(label=EXERCISE_STATE_LABEL, size=3, stride=3)]
         self.pub_exercise.publish(state)
         if s.minute > 0:

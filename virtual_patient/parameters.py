@@ -1,6 +1,6 @@
 """The ``virtual_patient`` node's declared parameters (ROS-free), in the order it declares them.
 
-The session's own settings are :class:`~virtual_patient.session.SessionConfig` fields, which
+The session's own settings are :class:`~virtual_patient.session_config.SessionConfig` fields, which
 carry their description, unit and range (:func:`t1d_common.parameters.param`); the settings only
 the node has (time mode, scenario arrays, device names and limits, the lockstep protocol) are
 written here. The node declares from :data:`SPECS`; ``virtual_patient --help`` and
@@ -11,7 +11,7 @@ docs/nodes.md show them. (The patients' physiological parameters are
 from __future__ import annotations
 
 from t1d_common.parameters import ParamSpec, specs_of
-from virtual_patient.session import SessionConfig
+from virtual_patient.session_config import SessionConfig
 
 #: How simulated time runs (docs/nodes.md).
 MODES = ('lockstep', 'accelerated', 'realtime')
