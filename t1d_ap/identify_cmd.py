@@ -256,9 +256,6 @@ def run(args) -> int:
     """Identify every patient of PATH and print the table (or JSON lines)."""
     import numpy as np
 
-    from ap_controller.identification import identify
-    from ap_controller.tf_model import bode
-    from virtual_patient.beta_fit import fit_beta
     from virtual_patient.params import get_patient
 
     window = parse_window(args.window) if args.window else None
@@ -276,6 +273,12 @@ def run(args) -> int:
     else:
         raise ValueError(f'{args.path}: no such file or directory')
     beta_series = _pick_beta_series(series, beta_patient.name) if beta_patient else None
+    # Only now, with the input read: scipy (and, for beta, the model's numba) take 2-3 s to
+    # import, which a bad file's one-line error should not wait for.
+    from ap_controller.identification import identify
+    from ap_controller.tf_model import bode
+    if beta_series is not None:
+        from virtual_patient.beta_fit import fit_beta
 
     results = []
     for s in series:
