@@ -7,7 +7,6 @@ condition (a message, a count, a process exit) with a deadline.
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -26,7 +25,6 @@ from test_controller_node import Bench, benches as bench_group, DOMAIN, PATIENT,
 
 pytestmark = pytest.mark.ros
 
-ROOT = Path(__file__).resolve().parents[1]
 NODES = ('ap_controller.node', 'hr_publisher.node', 'virtual_patient.node')
 
 
@@ -312,34 +310,3 @@ def test_controller_predictions_equal_the_cores_whatever_the_arrival_order(patie
                if kv.key in ('late_heart_rate', 'late_cgm', 'clock_overtaken')}
     late = [k for k, v in counted.items() if int(v)]
     assert predictions == expected, f'mismatch (counted: {late})'
-
-
-def test_lockstep_trial_predictions_are_bit_identical(tmp_path):
-    """Two lockstep trials of the same seed: the same bytes on every topic the nodes publish."""
-    from dataclasses import replace
-    from rosbags.highlevel import AnyReader
-    from t1d_ap.scenario import load_scenario
-    from t1d_ap.trial import run_trial
-    day = load_scenario(ROOT / 'scenarios' / 'day_24h.yaml')
-    scenario = replace(day, duration_min=150, seed=3, meals=(replace(day.meals[0], t_min=30),),
-                       bouts=(replace(day.bouts[0], start_min=60.0),))
-    runs = [run_trial(scenario, 'adult#002', tmp_path / name) for name in 'ab']
-    # The answer to the last sample may come after the patient has gone: minutes < 150 only.
-    end_ns = 150 * 60 * 10**9
-    topics = ('/hypo/prediction', '/hypo/alert', '/heart_rate', '/cgm', '/bg',
-              '/insulin/basal_rate', '/insulin/bolus', '/pump/delivered')
-    streams = []
-    for run in runs:
-        with AnyReader([run.bag_path]) as reader:
-            conns = [c for c in reader.connections if c.topic in topics]
-            got = {t: [] for t in topics}
-            for conn, stamp, raw in reader.messages(connections=conns):
-                if stamp < end_ns:
-                    got[conn.topic].append((stamp, bytes(raw)))
-        streams.append(got)
-    assert len(streams[0]['/hypo/prediction']) == 30
-    for topic in topics:
-        assert [m for _, m in streams[0][topic]] == [m for _, m in streams[1][topic]], topic
-    # The predictions at the same sim minutes too. (The recorder stamps a heart rate with the
-    # last /clock it has taken, which races the same way: those stamps are not compared.)
-    assert streams[0]['/hypo/prediction'] == streams[1]['/hypo/prediction']

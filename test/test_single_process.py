@@ -107,10 +107,9 @@ class _Background:
         return self.result
 
 
-def test_single_process_bag_streams_equal_the_four_process_ones(tmp_path):
+def test_single_process_bag_streams_equal_the_four_process_ones(tmp_path, reference_trial):
     """Same seed: every recorded topic has the same sim-time stamps and decoded values."""
-    scenario = _day(240)
-    four = run_trial(scenario, 'adult#004', tmp_path / 'four')
+    scenario, four = reference_trial
     one = run_trial(scenario, 'adult#004', tmp_path / 'one', single_process=True)
     # Really one process for our nodes, and really four before.
     assert sorted(p.name for p in (one.out_dir / 'logs').glob('*.log')) == ['nodes.log']
@@ -134,7 +133,7 @@ def test_single_process_bag_streams_equal_the_four_process_ones(tmp_path):
     assert len(a['/bg']) == 241 and len(a['/cgm']) == 49 and len(a['/insulin/bolus']) >= 1
     assert len(a['/hypo/prediction']) >= 48 and len(a['/meal/announcement']) == 1
     assert len({m['data'] for _, m in a['/heart_rate']}) > 20   # noise and a bout
-    end_ns = 240 * 60 * 10**9
+    end_ns = scenario.duration_min * 60 * 10**9
     for topic in sorted(set(a) - set(WALL_CLOCK_TOPICS)):
         assert [m for m in a[topic] if m[0] < end_ns] == [m for m in b[topic] if m[0] < end_ns], \
             topic

@@ -41,29 +41,42 @@ def _streams(bag):
             if k in traces}
 
 
-def test_lockstep_trial_is_deterministic_and_closed_loop_acts(tmp_path):
-    """Two lockstep runs with the same seed give identical cgm and insulin streams."""
-    day = load_scenario(SCENARIOS / 'day_24h.yaml')
-    scenario = replace(day, duration_min=200, seed=3,
-                       meals=(replace(day.meals[0], t_min=60),),
-                       bouts=(replace(day.bouts[0], start_min=120.0),))
-    a = run_trial(scenario, 'adult#002', tmp_path / 'a')
-    b = run_trial(scenario, 'adult#002', tmp_path / 'b')
-    sa, sb = _streams(a.bag_path), _streams(b.bag_path)
-    assert len(sa['cgm']) == 41 and len(sa['bg']) == 201
-    for key in ('cgm', 'insulin/basal_rate', 'insulin/bolus', 'bg'):
-        assert np.array_equal(sa[key], sb[key]), key
+#: Every topic the nodes publish in a trial, compared byte for byte.
+_NODE_TOPICS = ('/heart_rate', '/cgm', '/bg', '/insulin/basal_rate', '/insulin/bolus',
+                '/pump/delivered', '/exercise/state', '/hypo/prediction', '/hypo/alert',
+                '/meal/announcement', '/clock', '/patient/profile')
+
+
+def test_lockstep_trial_is_deterministic_and_closed_loop_acts(tmp_path, reference_trial):
+    """A second lockstep run with the same seed: the same bytes on every topic the nodes publish.
+
+    The predictions are published at the same sim minutes too. (The recorder stamps a heart rate
+    with the last /clock it has taken, which races between runs: other stamps are not compared.)
+    """
+    scenario, a = reference_trial
+    b = run_trial(scenario, 'adult#004', tmp_path / 'b')
+    # The answer to the last sample may come after the patient has gone: earlier minutes only.
+    end_ns = scenario.duration_min * 60 * 10**9
+    ra, rb = (raw_streams(r.bag_path, _NODE_TOPICS, end_ns, stamps=True) for r in (a, b))
+    assert len(ra['/hypo/prediction']) == 48
+    for topic in _NODE_TOPICS:
+        assert [m for _, m in ra[topic]] == [m for _, m in rb[topic]], topic
+    assert ra['/hypo/prediction'] == rb['/hypo/prediction']
+    sa = _streams(a.bag_path)
+    assert len(sa['cgm']) == 49 and len(sa['bg']) == 241
     # The controller answered every CGM sample and the announcement, and it did change basal.
     assert len(sa['insulin/basal_rate']) == len(sa['cgm']) + 1
     assert np.ptp(sa['insulin/basal_rate']) > 0.1
     # `t1d-ap report` on the bag: the consensus metrics of the recorded BG.
+    (start, end), = scenario.exercise_windows
     out = subprocess.run([sys.executable, '-m', 't1d_ap.cli', 'report', str(a.bag_path),
-                          '--exercise', '120:165', '--out', str(tmp_path / 'report')],
+                          '--exercise', f'{start:g}:{end:g}', '--out', str(tmp_path / 'report')],
                          capture_output=True, text=True, check=True)
     headline = json.loads(out.stdout)
     assert headline['source'] == 'bg' and 0 <= headline['tir_pct'] <= 100
     metrics = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
-    assert metrics['exercise'][0]['nadir_mgdl'] == pytest.approx(sa['bg'][120:286].min())
+    assert metrics['exercise'][0]['nadir_mgdl'] == pytest.approx(
+        sa['bg'][int(start):int(end) + 121].min())
     assert (tmp_path / 'report' / 'trial.png').stat().st_size > 10000
 
 
@@ -81,35 +94,28 @@ def test_open_loop_lockstep_matches_batch_simulator(tmp_path):
     assert np.max(np.abs(bg_ros - batch)) <= 0.5
 
 
-#: Every topic the nodes publish in a trial, compared byte for byte.
-_NODE_TOPICS = ('/heart_rate', '/cgm', '/bg', '/insulin/basal_rate', '/insulin/bolus',
-                '/pump/delivered', '/exercise/state', '/hypo/prediction', '/hypo/alert',
-                '/meal/announcement', '/clock', '/patient/profile')
-
-
-def test_heart_rate_known_ahead_changes_no_byte_of_the_trial(tmp_path):
+def test_heart_rate_known_ahead_changes_no_byte_of_the_trial(tmp_path, reference_trial):
     """The protocol without round trips gives the bag of the one with a round trip a minute.
 
     Round trips: the patient waits each minute for hr_publisher's answer to its /clock, and the
-    controller takes /clock and heart_rate in an executor round each. Without: hr_publisher
-    publishes every minute's heart rate at once, the patient relays one after each /clock, and
-    the controller takes them before each answer. Same seed: the same bytes on every topic.
+    controller takes /clock and heart_rate in an executor round each. Without (the reference
+    trial): hr_publisher publishes every minute's heart rate at once, the patient relays one
+    after each /clock, and the controller takes them before each answer. Same seed: the same
+    bytes on every topic.
     """
-    day = load_scenario(SCENARIOS / 'day_24h.yaml')
-    scenario = replace(day, duration_min=150, seed=5, meals=(replace(day.meals[0], t_min=30),),
-                       bouts=(replace(day.bouts[0], start_min=60.0),))
-    old = run_trial(scenario, 'adult#003', tmp_path / 'old', hr_ahead=False,
+    scenario, new = reference_trial
+    old = run_trial(scenario, 'adult#004', tmp_path / 'old', hr_ahead=False,
                     extra_args={'ap_controller': ['-p', 'lockstep:=false']})
-    new = run_trial(scenario, 'adult#003', tmp_path / 'new')
     assert 'lockstep_hr_ahead: false' in (old.out_dir / 'params.yaml').read_text()
     params = (new.out_dir / 'params.yaml').read_text()
-    assert 'lockstep_hr_ahead: true' in params and 'publish_ahead_min: 151' in params
+    assert 'lockstep_hr_ahead: true' in params and 'publish_ahead_min: 241' in params
     assert 'lockstep: true' in params   # ap_controller's held /clock and heart_rate
     hr_log = (new.out_dir / 'logs' / 'hr_publisher.log').read_text()
     assert 'published on heart_rate/ahead' in hr_log
-    # The answer to the last sample may come after the patient has gone: minutes < 150 only.
-    a, b = (raw_streams(r.bag_path, _NODE_TOPICS, 150 * 60 * 10**9) for r in (old, new))
-    assert len(a['/heart_rate']) == 150 and len(a['/hypo/prediction']) == 30
+    # The answer to the last sample may come after the patient has gone: earlier minutes only.
+    end_ns = scenario.duration_min * 60 * 10**9
+    a, b = (raw_streams(r.bag_path, _NODE_TOPICS, end_ns) for r in (old, new))
+    assert len(a['/heart_rate']) == 240 and len(a['/hypo/prediction']) == 48
     assert len(set(a['/heart_rate'])) > 20   # noise and a bout: the heart rate moves
     for topic in _NODE_TOPICS:
         assert a[topic] == b[topic], topic

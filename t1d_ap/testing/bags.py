@@ -34,12 +34,15 @@ def decoded_streams(bag: Path) -> dict[str, list]:
     return got
 
 
-def raw_streams(bag: Path, topics, end_ns: int) -> dict[str, list[bytes]]:
-    """Return {topic: [serialized message]} of ``topics`` stamped before ``end_ns`` (ns)."""
-    got: dict[str, list[bytes]] = {t: [] for t in topics}
+def raw_streams(bag: Path, topics, end_ns: int, stamps: bool = False) -> dict[str, list]:
+    """Return {topic: [serialized message]} of ``topics`` stamped before ``end_ns`` (ns).
+
+    ``stamps``: [(stamp ns, serialized message)] instead.
+    """
+    got: dict[str, list] = {t: [] for t in topics}
     with _reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic in got]
         for conn, stamp, raw in reader.messages(connections=conns):
             if stamp < end_ns:
-                got[conn.topic].append(bytes(raw))
+                got[conn.topic].append((stamp, bytes(raw)) if stamps else bytes(raw))
     return got
