@@ -14,6 +14,7 @@ from ap_controller.fit_metrics import fit_index, rmse
 from ap_controller.identification import identify
 from ap_controller.pem import fit_transfer_function
 from ap_controller.tf_model import bode, delay_samples, simulate_tf, step_response
+from t1d_ap.testing.cli import run_cli
 from t1d_common.records import Bout
 from virtual_patient.beta_fit import fit_beta
 from virtual_patient.params import get_patient
@@ -160,7 +161,13 @@ def test_beta_is_recovered_from_the_models_own_output():
 
 
 def _run(*argv):
+    """Run ``t1d-ap ARGV`` in its own process (the installed console script)."""
     return subprocess.run([str(T1D_AP), *argv], capture_output=True, text=True, timeout=300)
+
+
+def _identify(*argv):
+    """``t1d-ap identify ARGV`` in this process (scipy imported once, not per call)."""
+    return run_cli('identify', *argv)
 
 
 @pytest.fixture(scope='module')
@@ -174,7 +181,7 @@ def sim_csv(tmp_path_factory):
 
 def test_cli_identify_json(sim_csv, tmp_path):
     bode_csv = tmp_path / 'bode.csv'
-    proc = _run('identify', str(sim_csv), '--json', '--bode', str(bode_csv))
+    proc = _identify(str(sim_csv), '--json', '--bode', str(bode_csv))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
@@ -189,11 +196,11 @@ def test_cli_identify_json(sim_csv, tmp_path):
 
 
 def test_cli_identify_beta_and_cgm(sim_csv):
-    proc = _run('identify', str(sim_csv), '--json', '--fit-beta', 'adult#003')
+    proc = _identify(str(sim_csv), '--json', '--fit-beta', 'adult#003')
     assert proc.returncode == 0, proc.stderr
     obj = json.loads(proc.stdout)
     assert obj['beta'] == pytest.approx(0.1016, rel=0.01)
-    proc = _run('identify', str(sim_csv), '--glucose', 'cgm_mgdl')
+    proc = _identify(str(sim_csv), '--glucose', 'cgm_mgdl')
     assert proc.returncode == 0, proc.stderr
     # The held CGM column is reduced to its 5-min samples: 60, 65, ..., 105.
     assert proc.stdout.splitlines()[1].split()[-1] == '10'
@@ -203,14 +210,14 @@ def test_cli_identify_errors(sim_csv, tmp_path):
     cut = tmp_path / 'cut.csv'
     cut.write_text('\n'.join(','.join(line.split(',')[:3])
                              for line in sim_csv.read_text().splitlines()) + '\n')
-    proc = _run('identify', str(cut))
+    proc = _identify(str(cut))
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         f't1d-ap identify: error: {cut}: missing column(s) hr_bpm (header: '
         'patient,t_min,bg_mgdl)']
-    proc = _run('identify', str(sim_csv), '--window', '60:62')
+    proc = _identify(str(sim_csv), '--window', '60:62')
     assert proc.returncode == 2 and 'too few glucose samples' in proc.stderr
-    proc = _run('identify', str(sim_csv), '--tau-grid', '0:30')
+    proc = _identify(str(sim_csv), '--tau-grid', '0:30')
     assert proc.returncode == 2 and 'MIN:MAX:STEP' in proc.stderr
 
 
@@ -238,17 +245,17 @@ def test_cli_identify_on_a_real_trial_bag(trial_bag, sim_csv):
     the simulator's CSV gives for the same exercise; the CGM (every 5 min) gives a delay on the
     5-min grid.
     """
-    proc = _run('identify', str(trial_bag), '--json')
+    proc = _identify(str(trial_bag), '--json')
     assert proc.returncode == 0, proc.stderr
     from_bag = json.loads(proc.stdout)
-    from_csv = json.loads(_run('identify', str(sim_csv), '--json').stdout)
+    from_csv = json.loads(_identify(str(sim_csv), '--json').stdout)
     assert from_bag['patient'] == 'bag'
     for key in ('K', 'T', 'fit', 'rmse'):
         assert from_bag[key] == pytest.approx(from_csv[key], rel=1e-3), key
     assert from_bag['tau'] == from_csv['tau'] and from_bag['fit'] > 0.9
-    proc = _run('identify', str(trial_bag), '--json', '--glucose', 'cgm_mgdl')
+    proc = _identify(str(trial_bag), '--json', '--glucose', 'cgm_mgdl')
     assert proc.returncode == 0, proc.stderr
     cgm = json.loads(proc.stdout)
     assert cgm['tau'] % 5 == 0 and cgm['fit'] > 0.5
-    proc = _run('identify', str(trial_bag / 'bag.mcap'), '--json')  # the bare file
+    proc = _identify(str(trial_bag / 'bag.mcap'), '--json')  # the bare file
     assert proc.returncode == 0 and json.loads(proc.stdout)['K'] == from_bag['K'], proc.stderr

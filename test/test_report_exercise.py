@@ -1,7 +1,8 @@
 """`t1d-ap report`: exercise found in the heart rate; the controller named in every report.
 
 The bags are real rosbag2 MCAP files written with rosbags (sim-time stamps, our topic types),
-read back by the report in its own process.
+read back by `t1d-ap report`: the first test runs the console script in its own process, the
+others call it in this one (t1d_ap.testing.cli: matplotlib is imported once).
 """
 
 import json
@@ -17,6 +18,7 @@ from rosbags.typesys import get_typestore, Stores
 from t1d_ap.report import (
     exercise_from_heart_rate, population_report, summary_table, trial_report)
 from t1d_ap.scenario import parse_scenario
+from t1d_ap.testing.cli import run_cli
 from t1d_ap.trial import TrialRun
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,15 +58,17 @@ def write_bag(path: Path, profile_hr_b=None, hr=True) -> Path:
     return path
 
 
-def _report(*args):
-    return subprocess.run([sys.executable, '-m', 't1d_ap.cli', 'report', *map(str, args)],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+def _report(*args, own_process=False):
+    if own_process:
+        return subprocess.run([sys.executable, '-m', 't1d_ap.cli', 'report', *map(str, args)],
+                              capture_output=True, text=True, timeout=120, cwd=ROOT)
+    return run_cli('report', *args)
 
 
 @pytest.mark.slow
 def test_report_finds_the_exercise_in_the_heart_rate_with_the_profiles_hr_b(tmp_path):
     bag = write_bag(tmp_path / 'bag', profile_hr_b=70.0)
-    proc = _report(bag, '--out', tmp_path / 'r', '--start-time', '07:00')
+    proc = _report(bag, '--out', tmp_path / 'r', '--start-time', '07:00', own_process=True)
     assert proc.returncode == 0, proc.stderr
     headline = json.loads(proc.stdout)
     assert headline['exercise_windows'] == [list(map(float, STEP))]
