@@ -170,6 +170,10 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
     # Everything published up to the signal is in the bag: minute 40 was reached before it.
     assert counts['/bg'] >= 40 and counts['/clock'] > 0
     assert not _our_node_processes(out)
+    # Each node ended quietly: the patient once published its final counts into the context
+    # rclpy had shut down on SIGINT, and died of RCLError with a traceback.
+    for log in (out / 'adult001' / 'logs').glob('*.log'):
+        assert 'Traceback' not in log.read_text(), log.name
 
 
 def test_sigkill_of_the_orchestrator_leaves_no_node_and_the_next_run_starts_clean(tmp_path):

@@ -397,16 +397,20 @@ class VirtualPatient(Node):
             self.get_logger().error(str(exc))
             return 3
         finally:
-            # No sample lost: inputs still queued when the last minute is reached (a flood, a
-            # loaded machine) are served, counted and reported before the final counts.
-            if not self._drain(executor):
-                self._warn('drain', f'inputs still queued after {DRAIN_BUDGET_S:g} s at the end '
-                           'of the run: not served', level=DiagnosticStatus.ERROR)
-            self._flush(force=True)
-            # The last samples must reach the recorder and the controller before we exit: a
-            # reliable writer that is gone cannot resend. (wait_for_all_acked would wait for
-            # Fast DDS's 3-s heartbeat: 0.35 s a publisher, measured.)
-            self._spin_until(executor, lambda: False, 0.3)
+            # After SIGINT rclpy has shut the context down: nothing can be served or published
+            # (a publish raises RCLError, which would replace the KeyboardInterrupt that ends
+            # the run quietly), and the recorder has what was sent.
+            if self.context.ok():
+                # No sample lost: inputs still queued when the last minute is reached (a flood,
+                # a loaded machine) are served, counted and reported before the final counts.
+                if not self._drain(executor):
+                    self._warn('drain', f'inputs still queued after {DRAIN_BUDGET_S:g} s at the '
+                               'end of the run: not served', level=DiagnosticStatus.ERROR)
+                self._flush(force=True)
+                # The last samples must reach the recorder and the controller before we exit:
+                # a reliable writer that is gone cannot resend. (wait_for_all_acked would wait
+                # for Fast DDS's 3-s heartbeat: 0.35 s a publisher, measured.)
+                self._spin_until(executor, lambda: False, 0.3)
             executor.remove_node(self)
         self.get_logger().info(
             f'done at minute {self.session.minute}: bg {self.session.bg_mgdl:.1f} mg/dL, '
