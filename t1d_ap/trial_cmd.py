@@ -185,8 +185,10 @@ def _warm_up_report(out: Path, patients, finished) -> None:
 
 def _finish(out: Path, scenario, results: dict, failures: dict, received: list) -> int:
     """Write the population report and failures.json; return the exit status."""
-    from t1d_ap import report
     if results:
+        # Not before: an interrupted run has nothing to report, and importing matplotlib
+        # (1-2 s of CPU on a loaded machine) would delay its exit.
+        from t1d_ap import report
         summary = report.population_report(out, scenario, results)
         print(report.summary_table(summary, failures))
     (out / 'failures.json').write_text(json.dumps(failures, indent=2))
