@@ -21,6 +21,7 @@ def run_cli(*argv) -> subprocess.CompletedProcess:
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             status = cli.main(args)
-        except SystemExit as exc:   # argparse's usage errors exit
-            status = exc.code if isinstance(exc.code, int) else 2
+        except SystemExit as exc:   # argparse exits: 2 on a usage error, 0 after --help
+            code = exc.code
+            status = code if isinstance(code, int) else (0 if code is None else 2)
     return subprocess.CompletedProcess(['t1d-ap', *args], status, out.getvalue(), err.getvalue())
