@@ -43,11 +43,11 @@ demo: setup
 	$(BIN)/t1d-ap trial scenarios/day_24h.yaml --patients adults --speed max \
 	    --jobs $(JOBS) --seed 1 --out $(OUT)
 
-# Three workers on two cores: a test that runs ROS processes waits on them (discovery, a trial's
-# progress, a signal's effect) about a third of its time, and a third worker fills those waits
-# (measured: 8 min 46 s with -n 2, 6 min 13 s with -n 3, 7 min 19 s with -n 4; BENCHMARKS.md).
+# Two workers. Three are faster (6 min 13 s against 8 min 46 s, BENCHMARKS.md), but at that load
+# the recorder lost the tail of four topics in one fresh-clone run (issue 8's note), so the gate
+# stays at the load the suite has passed at.
 test: setup
-	$(BIN)/python -m pytest -n 3 --dist loadgroup --timeout 600 test
+	$(BIN)/python -m pytest -n 2 --dist loadgroup --timeout 600 test
 
 bench: setup setup-peer
 	$(BIN)/python bench/bench_simulator.py --peer-python $(PEER_VENV)/bin/python
