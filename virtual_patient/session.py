@@ -24,10 +24,8 @@ from virtual_patient.model import (
 from virtual_patient.params import model_parameters, P, Patient
 from virtual_patient.pump import Decision, Pump
 from virtual_patient.sensor import CGM, noise_seed
-# The settings live apart from the stepping (no numba there); imported here for the session's
-# callers, who build one and hand it over.
-from virtual_patient.session_config import (  # noqa: F401
-    doses_from_arrays, meals_from_arrays, SessionConfig)
+# The settings live apart from the stepping, in a module without the model (no numba).
+from virtual_patient.session_config import SessionConfig
 
 
 @dataclass
