@@ -43,11 +43,11 @@ demo: setup
 	$(BIN)/t1d-ap trial scenarios/day_24h.yaml --patients adults --speed max \
 	    --jobs $(JOBS) --seed 1 --out $(OUT)
 
-# Two workers. Three are faster (6 min 13 s against 8 min 46 s, BENCHMARKS.md), but at that load
-# the recorder lost the tail of four topics in one fresh-clone run (issue 8's note), so the gate
-# stays at the load the suite has passed at.
+# Three workers on two cores: a third of a ROS test's time is waiting on its processes, so two
+# workers left the cores 29 % idle (BENCHMARKS.md, "The test suite"). At this load the recorder
+# once lost messages; the 20-ms heartbeat and deeper writer histories fixed that (issue 8).
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadgroup --timeout 600 test
+	$(BIN)/python -m pytest -n 3 --dist loadgroup --timeout 600 test
 
 bench: setup setup-peer
 	$(BIN)/python bench/bench_simulator.py --peer-python $(PEER_VENV)/bin/python

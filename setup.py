@@ -13,6 +13,7 @@ setup(
     package_data={
         'virtual_patient': ['data/*.csv', 'data/*.md', 'data/LICENSE*'],
         'ap_controller': ['data/*.csv'],
+        't1d_ros': ['fastdds/*.xml'],
     },
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),

@@ -41,7 +41,7 @@ from t1d_ros.diagnostics import ERROR, Reporter
 from t1d_ros.errors import ConfigurationError
 from t1d_ros.numeric_types import numeric_type
 from t1d_ros.parameters import declare_all, guard_parameters
-from t1d_ros.qos import LATCHED, quiet_publisher, quiet_subscription, SENSOR_INPUT
+from t1d_ros.qos import LATCHED, quiet_publisher, quiet_subscription, RELIABLE, SENSOR_INPUT
 from t1d_ros.run import run_node
 
 #: Largest step of simulated time one /clock may make, min (the longest trial): the noise is
@@ -97,7 +97,7 @@ class HeartRatePublisher(Node):
             self.get_logger().info(f'heart rate of minutes 0..{self.ahead_min - 1} published '
                                    f'on {AHEAD_TOPIC}')
             return
-        qos = QoSProfile(depth=100, reliability=(
+        qos = QoSProfile(depth=RELIABLE.depth, reliability=(
             ReliabilityPolicy.BEST_EFFORT if p['reliability'] == 'best_effort'
             else ReliabilityPolicy.RELIABLE))
         self.pub = quiet_publisher(self, self.msg_cls, 'heart_rate', qos)

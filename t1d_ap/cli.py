@@ -61,8 +61,8 @@ def main(argv=None) -> int:
     """Run ``t1d-ap``; return the exit status."""
     argv = sys.argv[1:] if argv is None else argv
     # Before any subcommand's rclpy.init (replay, trial's graph probe): loopback discovery.
-    from t1d_ros.environment import use_localhost_discovery
-    use_localhost_discovery()
+    from t1d_ros.environment import use_project_dds
+    use_project_dds()
     parser = build_parser(_modules())
     args = parser.parse_args(argv)
     try:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from t1d_ros.environment import DISCOVERY_RANGE_VAR, LOCALHOST
+from t1d_ros.environment import DISCOVERY_RANGE_VAR, LOCALHOST, use_fast_heartbeat
 
 DOMAIN_LOCK_DIR = Path(os.environ.get('T1D_AP_DOMAIN_LOCKS', '/tmp/t1d_ap_domains'))
 DOMAIN_RANGE = (10, 230)  # IDs above 232 fail at node creation (ROS_NOTES.md)
@@ -173,6 +173,7 @@ def child_environment(domain_id: int, log_dir: Path, extra: dict | None = None) 
     env.update(extra or {})
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env[DISCOVERY_RANGE_VAR] = LOCALHOST
+    use_fast_heartbeat(environ=env)   # a controller of the user's too (t1d_ros.environment)
     env['ROS_LOG_DIR'] = str(log_dir)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env

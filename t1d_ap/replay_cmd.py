@@ -105,12 +105,12 @@ def run(args) -> int:
     from rclpy.signals import SignalHandlerOptions
     from tqdm import tqdm
 
-    from t1d_ap.replay.dds_profile import use_fast_heartbeat
     from t1d_ap.replay.node import Replay, ReplayError
     from t1d_ap.replay.plan import BagPlan
+    from t1d_ros.environment import REPLAY_HEARTBEAT_MS, use_fast_heartbeat
 
     options = options_from_args(args)
-    use_fast_heartbeat()
+    use_fast_heartbeat(REPLAY_HEARTBEAT_MS)
     with BagPlan.open(args.bag, options) as plan:
         for note in plan.notes:
             print(f't1d-ap replay: note: {note}', file=sys.stderr)

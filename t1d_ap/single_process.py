@@ -237,10 +237,10 @@ def run(argv=None) -> int:
     except ValueError as exc:
         print(f'single_process: error: {exc}', file=sys.stderr)
         return 2
-    from t1d_ros.environment import use_localhost_discovery
+    from t1d_ros.environment import use_project_dds
     from t1d_ros.errors import one_line
     from t1d_ros.params_file import check_params_file, params_files
-    use_localhost_discovery()
+    use_project_dds()
     import rclpy
     from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException

@@ -45,6 +45,9 @@ STOP = threading.Event()
 #: Topics of the trial's bag, as ``name:type``: docs/nodes.md's table.
 RECORDED_TOPICS = TOPICS
 
+#: Topics the patient publishes once a simulated minute, minutes 0..duration.
+PER_MINUTE_TOPICS = ('/bg', '/exercise/state')
+
 # Endpoint tables of our own nodes, {topic: endpoints} (docs/nodes.md).
 PATIENT_PUBLISHES = {'/cgm': 1, '/bg': 1, '/pump/delivered': 1, '/meal/announcement': 1,
                      '/exercise/state': 1, '/patient/profile': 1, '/clock': 1,
@@ -431,9 +434,32 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
     if recorder.returncode not in (0, None):
         raise TrialFailed(f'{patient}: recorder exited with {recorder.returncode} while '
                           f'closing the bag:\n{recorder.tail()}')
+    check_bag_complete(bag_path, scenario.duration_min)
     name = shlex.join(argv) if argv is not None else 'ap_controller'
     return TrialRun(patient, out_dir, bag_path, domain.domain_id, time.monotonic() - started,
                     name, tuple(skipped))
+
+
+def check_bag_complete(bag_path: Path, minutes: int) -> None:
+    """Raise TrialFailed unless the bag holds each of :data:`PER_MINUTE_TOPICS` for every minute.
+
+    Metrics computed from a bag that lost messages on their way to the recorder would be wrong
+    without a word: a recorder stalled for 0.5 s once cost a day's bag 35 minutes of /bg, and
+    its time in range read 93.4 % instead of 90.5 %.
+    """
+    try:
+        info = yaml.safe_load((bag_path / 'metadata.yaml').read_text())
+        counts = {entry['topic_metadata']['name']: int(entry['message_count'])
+                  for entry in info['rosbag2_bagfile_information']['topics_with_message_count']}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+        raise TrialFailed(f'{bag_path}: no readable metadata.yaml after the recorder closed the '
+                          f'bag ({exc!r})') from None
+    short = [f'{topic} {counts.get(topic, 0)}' for topic in PER_MINUTE_TOPICS
+             if counts.get(topic, 0) != minutes + 1]
+    if short:
+        raise TrialFailed(f'{bag_path}: the patient published {minutes + 1} messages of each '
+                          f'per-minute topic, the bag holds {", ".join(short)}: the recorder '
+                          'lost messages, and metrics from this bag would be wrong')
 
 
 def _reserve_domain(preferred, attempts):

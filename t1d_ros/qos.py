@@ -6,7 +6,11 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 #: Commands and physiological signals between our nodes: reliable, deep enough for bursts.
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+#: On a writer the depth is also the window of repair: a sample a reader has not acknowledged
+#: is gone once ``depth`` newer ones are published, and a lockstep trial publishes about 300
+#: a second on each per-minute topic. 1000 lets a reader stalled for 3 s catch up (100 lost
+#: 35 samples of each per-minute topic to a recorder stopped for 0.5 s).
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 #: Command inputs: a deep queue, so a burst of commands is served, not overwritten.

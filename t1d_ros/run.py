@@ -19,7 +19,7 @@ from rclpy.executors import ExternalShutdownException
 
 from t1d_common.parameters import text_table
 from t1d_ros.diagnostics import log_counted
-from t1d_ros.environment import use_localhost_discovery
+from t1d_ros.environment import use_project_dds
 from t1d_ros.errors import ConfigurationError, one_line
 from t1d_ros.params_file import check_params_file, params_files
 
@@ -153,7 +153,7 @@ def run_node(node_factory, args=None) -> int:
     if wants_help(argv):
         sys.stdout.write(help_text(node_factory))
         return 0
-    use_localhost_discovery()
+    use_project_dds()
     try:
         for path in params_files(argv):
             check_params_file(path)

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from xml.etree import ElementTree
 
 import pytest
 import rclpy
@@ -21,7 +22,8 @@ from hr_publisher.node import HeartRatePublisher
 from t1d_ap import cli, params_cmd
 from t1d_ap.recorder import Recorder
 from t1d_common.parameters import param, ParamSpec, specs_of, text_table
-from t1d_ros.environment import DISCOVERY_RANGE_VAR, use_localhost_discovery
+from t1d_ros.environment import (
+    DISCOVERY_RANGE_VAR, HEARTBEAT_MS, PROFILE_VARS, use_fast_heartbeat, use_localhost_discovery)
 from t1d_ros.run import help_text
 from virtual_patient.node import VirtualPatient
 from virtual_patient.parameters import SESSION, SPECS as PATIENT_SPECS
@@ -186,3 +188,26 @@ def test_localhost_discovery_is_set_by_the_node_main_not_by_imports():
                                                                    'LOCALHOST'}
     chosen = {DISCOVERY_RANGE_VAR: 'SUBNET'}
     assert use_localhost_discovery(chosen) == 'SUBNET'   # an explicit choice is kept
+
+
+def test_the_fast_heartbeat_profile_is_set_by_the_node_main_and_a_user_profile_wins(tmp_path):
+    """run_node points Fast DDS at our profile before rclpy.init; a user's own stays in force."""
+    proc = subprocess.run([sys.executable, ROOT / 'test' / 'scripts' / 'discovery_probe.py',
+                           PROFILE_VARS[0]], capture_output=True, text=True, timeout=60,
+                          cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0] == 'after import: None'
+    path = Path(lines[1].removeprefix('at init: '))
+    assert path.name == f'heartbeat_{HEARTBEAT_MS}ms.xml'
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    writer = ElementTree.parse(path).getroot().find('p:data_writer', ns)
+    assert writer.get('is_default_profile') == 'true'
+    assert writer.find('p:times/p:heartbeatPeriod/p:nanosec', ns).text == str(
+        HEARTBEAT_MS * 1_000_000)
+    # A replay asks for its own period: ours is replaced, the user's never.
+    env = {PROFILE_VARS[0]: str(path)}
+    replay = use_fast_heartbeat(5, env)
+    assert replay is not None and replay.endswith('_5ms.xml') and env[PROFILE_VARS[0]] == replay
+    user = {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}
+    assert use_fast_heartbeat(environ=user) is None and PROFILE_VARS[0] not in user

@@ -127,3 +127,30 @@ def test_a_controller_that_does_not_answer_an_announcement_is_named(tmp_path):
     assert 'no insulin/basal_rate answer to meal/announcement at minute 15 within 5 s' in message
     assert 'docs/controllers.md' in message
     assert time.monotonic() - start < 90
+
+
+def _bag_of(path: Path, counts: dict) -> Path:
+    """Write a real rosbag2 (MCAP) with ``counts[topic]`` Float64 messages of each topic."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    msg = store.types['std_msgs/msg/Float64']
+    with Writer(path, version=9) as writer:
+        for topic, n in counts.items():
+            conn = writer.add_connection(topic, 'std_msgs/msg/Float64', typestore=store)
+            for k in range(n):
+                writer.write(conn, k * 60_000_000_000,
+                             store.serialize_cdr(msg(data=float(k)), 'std_msgs/msg/Float64'))
+    return path
+
+
+def test_a_bag_short_of_a_per_minute_message_fails_the_trial_naming_the_topic(tmp_path):
+    """A bag that lost messages would give wrong metrics: the trial says so instead."""
+    from t1d_ap.trial import check_bag_complete
+    check_bag_complete(_bag_of(tmp_path / 'whole', {'/bg': 31, '/exercise/state': 31}), 30)
+    short = _bag_of(tmp_path / 'short', {'/bg': 30, '/exercise/state': 31})
+    with pytest.raises(TrialFailed, match=r'31 messages .* /bg 30: the recorder lost'):
+        check_bag_complete(short, 30)
+    (short / 'metadata.yaml').write_text('')
+    with pytest.raises(TrialFailed, match='no readable metadata.yaml'):
+        check_bag_complete(short, 30)

@@ -20,6 +20,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension, String
@@ -46,6 +47,8 @@ EXERCISE_STATE_LABEL = 'h_bpm,theta,w_bpm'
 CLOCK_REPEAT_S = 1.0
 #: Longest the end of a run spends serving inputs still queued, s of wall time.
 DRAIN_BUDGET_S = 30.0
+#: Longest the end of a run waits for every reader to acknowledge what was published, s.
+ACK_BUDGET_S = 5.0
 #: Exit status when lockstep_timeout_fatal and the controller did not answer.
 EXIT_NO_ANSWER = 4
 #: The heart rate known ahead (hr_publisher.node.AHEAD_TOPIC; a shell imports no other shell).
@@ -407,10 +410,7 @@ class VirtualPatient(Node):
                     self._warn('drain', f'inputs still queued after {DRAIN_BUDGET_S:g} s at the '
                                'end of the run: not served', level=DiagnosticStatus.ERROR)
                 self._flush(force=True)
-                # The last samples must reach the recorder and the controller before we exit:
-                # a reliable writer that is gone cannot resend. (wait_for_all_acked would wait
-                # for Fast DDS's 3-s heartbeat: 0.35 s a publisher, measured.)
-                self._spin_until(executor, lambda: False, 0.3)
+                self._wait_acknowledged(executor)
             executor.remove_node(self)
         self.get_logger().info(
             f'done at minute {self.session.minute}: bg {self.session.bg_mgdl:.1f} mg/dL, '
@@ -419,6 +419,31 @@ class VirtualPatient(Node):
             f'pump {dict(self.session.pump.counts)}')
         self._write_finished()
         return 0
+
+    def _wait_acknowledged(self, executor) -> bool:
+        """Serve callbacks until every reader has acknowledged every sample we published.
+
+        A reliable writer that is gone cannot resend, so a sample lost on its way to a
+        recorder starved of CPU would be lost for good. With the project's 20-ms heartbeat
+        (:mod:`t1d_ros.environment`) readers acknowledge within milliseconds; with Fast DDS's
+        default of 3 s this wait took 0.35 s a publisher. Bounded by ``ACK_BUDGET_S``: a reader
+        that never answers (a stopped process) costs a warning, not the run.
+        """
+        pubs = [pub for pub in (self.pub_cgm, self.pub_bg, self.pub_delivered, self.pub_announce,
+                                self.pub_exercise, self.pub_profile, self.pub_diag,
+                                self.pub_clock, self.pub_hr) if pub is not None]
+        now = Duration(seconds=0)
+        deadline = time.monotonic() + ACK_BUDGET_S
+        while True:
+            pubs = [pub for pub in pubs if not pub.wait_for_all_acked(now)]
+            if not pubs:
+                return True
+            if time.monotonic() >= deadline or not self.context.ok():
+                self.get_logger().warning(
+                    f'{", ".join(pub.topic_name for pub in pubs)}: not acknowledged by every '
+                    f'reader after {ACK_BUDGET_S:g} s; exiting anyway')
+                return False
+            spin_once(executor, self, 0.005)
 
     def _write_finished(self):
         """Say the run is complete (``<progress_file>.done``): nothing more will be published.

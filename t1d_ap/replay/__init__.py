@@ -41,9 +41,9 @@ first message of a repetition comes one sample after the last one, not on top of
 bag's time, and so ``/clock``, starts again with each repetition, as with ``ros2 bag play``.
 
 Modules: :mod:`~t1d_ap.replay.options` (:class:`ReplayOptions`, ROS-free),
-:mod:`~t1d_ap.replay.dds_profile` (the writers' Fast DDS profile), :mod:`~t1d_ap.replay.plan`
-(:class:`BagPlan`: what to play, read with rosbags, no rclpy) and :mod:`~t1d_ap.replay.node`
-(the :class:`Replay` node and its three pacers); message types by name come from
-:mod:`t1d_ap.message_types`. This package imports none of them, so ``t1d-ap`` can read the
-defaults of the options without loading rclpy.
+:mod:`~t1d_ap.replay.plan` (:class:`BagPlan`: what to play, read with rosbags, no rclpy) and
+:mod:`~t1d_ap.replay.node` (the :class:`Replay` node and its three pacers); message types by
+name come from :mod:`t1d_ap.message_types`, the writers' Fast DDS profile (a 5-ms heartbeat)
+from :func:`t1d_ros.environment.use_fast_heartbeat`. This package imports none of them, so
+``t1d-ap`` can read the defaults of the options without loading rclpy.
 """

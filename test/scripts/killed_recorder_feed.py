@@ -16,13 +16,14 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64
 
-from t1d_ap.replay.dds_profile import use_fast_heartbeat
+from t1d_ros.environment import REPLAY_HEARTBEAT_MS, use_fast_heartbeat
 
 
 def main(argv) -> None:
     """Feed (see the module docstring)."""
     log_path, rate = argv[1], float(argv[2])
-    use_fast_heartbeat()   # before the first node: Fast DDS reads the profile then
+    # Before the first node: Fast DDS reads the profile then.
+    use_fast_heartbeat(REPLAY_HEARTBEAT_MS)
     rclpy.init()
     node = rclpy.create_node('killed_recorder_feed', namespace='/t')
     pub = node.create_publisher(Float64, 'insulin/basal_rate', QoSProfile(depth=1000))
