@@ -578,8 +578,10 @@ def _supervise(children, timeout_s: float, stall_s: float, progress: Path,
             raise TrialFailed('interrupted: stopped every node, bag closed')
         code = patient.returncode
         if code is None and finished.exists():
-            # The patient has published its last message (and stayed 0.3 s after it); its DDS
-            # teardown may take a second on a loaded machine: the others stop meanwhile.
+            # The patient has published its last message and every reader has acknowledged
+            # its samples; its DDS teardown may take a second on a loaded machine: the others
+            # stop meanwhile. The 0.2 s lets the controller's heartbeats (every 20 ms) repair
+            # what the recorder may still lack of its last answers.
             time.sleep(0.2)
             for child in children[:-1]:
                 child.signal(signal.SIGINT)
@@ -588,8 +590,8 @@ def _supervise(children, timeout_s: float, stall_s: float, progress: Path,
             except subprocess.TimeoutExpired:
                 return   # its work is saved; stop_all ends it
         if code == 0:
-            # Let the recorder take the patient's last messages before it is stopped (the
-            # patient itself stays 0.3 s after its last publication).
+            # Let the recorder take the controller's last answers before it is stopped (the
+            # patient itself waits for the acknowledgement of its own samples).
             if not finished.exists():
                 time.sleep(0.2)
             return

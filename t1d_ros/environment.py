@@ -44,8 +44,8 @@ def use_localhost_discovery(environ=None) -> str:
 
 
 #: Heartbeat period (ms) of our nodes' reliable writers: a lost sample is repaired within about
-#: this once the reader runs (a file of ``PROFILE_DIR`` per period). 5 ms cost about 1 s of a 9-s lockstep day in the measurement that
-#: chose it (20 ms: within the noise of the default).
+#: this once the reader runs (one file of ``PROFILE_DIR`` per period). 5 ms cost about 1 s of a
+#: 9-s lockstep day in the measurement that chose it (20 ms: within the noise of the default).
 HEARTBEAT_MS = 20
 #: Heartbeat period (ms) of the replay's writers: each ``wait_for_all_acked`` takes about one.
 REPLAY_HEARTBEAT_MS = 5
