@@ -180,31 +180,52 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
         assert 'Traceback' not in log.read_text(), log.name
 
 
+#: Ten hours in closed loop with a meal and an exercise bout: every kind of message a trial sends.
+_TEN_HOURS = """version: 1
+name: ten_hours
+patients: adult#001
+duration_min: 600
+seed: 3
+meals:
+  - {t_min: 60, grams: 50}
+exercise:
+  noise_sd_bpm: 3.0
+  bouts:
+    - {start_min: 240, duration_min: 45, rise_bpm: 50, ramp_up_min: 5, ramp_down_min: 5}
+controller:
+  mode: closed_loop
+  strategy: basal_reduction
+"""
+
+
 def test_a_recorder_stalled_late_in_the_trial_loses_no_message(tmp_path):
-    """The recorder stopped (SIGSTOP) from minute 900 to 1150 of a day: every message is in
-    the bag.
+    """The recorder stopped (SIGSTOP) from minute 300 to 520 of 600: every message is in the
+    bag.
 
     Its shared-memory port overflows meanwhile, and what was dropped there comes back only
     through a writer's heartbeat and only while the writer still holds it. Before the
-    project's 20-ms heartbeat and 1000-deep writer histories, a 0.3-s stall at minute 1328
-    lost the last 5 samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left before
-    Fast DDS's 3-s heartbeat came), and one of 0.5 s lost 35 of each per-minute topic (their
-    writers kept only 100).
+    project's 20-ms heartbeat and 1000-deep writer histories, a 0.3-s stall at minute 1328 of
+    a day lost the last 5 samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left
+    before Fast DDS's 3-s heartbeat came), and one of 0.5 s lost 35 of each per-minute topic
+    (their writers kept only 100). On that code this test failed in both of two runs (555 and
+    565 of 601 /clock messages): the stall outlasts what the recorder's port and a 100-deep
+    writer hold together.
     """
+    scenario = tmp_path / 'ten_hours.yaml'
+    scenario.write_text(_TEN_HOURS)
     out = tmp_path / 'out'
-    proc = subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial',
-                             str(SCENARIOS / 'day_24h.yaml'), '--patients', 'adult#001',
+    proc = subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial', str(scenario),
                              '--out', str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     progress = out / 'adult001' / 'progress'
     try:
-        wait_until(lambda: _sim_minute(progress) >= 900, 120, 'sim minute 900')
+        wait_until(lambda: _sim_minute(progress) >= 300, 120, 'sim minute 300')
         recorder, = (pid for pid in _our_node_processes(out)
                      if 't1d_ap.recorder' in Path(f'/proc/{pid}/cmdline').read_text())
         os.kill(int(recorder), signal.SIGSTOP)
         try:
             # The patient's minutes advance meanwhile: lockstep does not wait for the recorder.
-            wait_until(lambda: _sim_minute(progress) >= 1150, 60, 'sim minute 1150')
+            wait_until(lambda: _sim_minute(progress) >= 520, 60, 'sim minute 520')
         finally:
             os.kill(int(recorder), signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
@@ -213,11 +234,11 @@ def test_a_recorder_stalled_late_in_the_trial_loses_no_message(tmp_path):
     assert proc.returncode == 0, stderr.decode()
     counts = message_counts(out / 'adult001' / 'bag')
     for topic in ('/clock', '/bg', '/heart_rate', '/exercise/state'):
-        assert counts[topic] == 1441, topic
-    assert counts['/pump/delivered'] == 1440
-    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == 289
+        assert counts[topic] == 601, topic
+    assert counts['/pump/delivered'] == 600
+    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == 121
     # One basal answer per CGM sample and one per meal announcement.
-    assert counts['/insulin/basal_rate'] == 289 + counts['/meal/announcement'] > 289
+    assert counts['/insulin/basal_rate'] == 121 + counts['/meal/announcement'] > 121
     assert 'not acknowledged' not in (out / 'adult001' / 'logs' / 'virtual_patient.log'
                                       ).read_text()
 
