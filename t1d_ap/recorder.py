@@ -4,7 +4,9 @@ There is no rosbag2 on PyPI, so this node subscribes with ``raw=True`` and hands
 bytes it received to the pure-Python ``rosbags`` writer. Each message is stamped, in
 nanoseconds, with the node's clock at reception: the DDS reception time in wall-clock mode; with
 ``use_sim_time:=true``, the sim time in force when the message was sent (the last /clock sent
-before it), which is what a recorder that never lags would read from its clock.
+before it), which is what a recorder that never lags would read from its clock. So that a
+/clock resent after a loss still stamps the messages sent after it, a message waits in memory
+until a /clock sent after it has arrived (in lockstep, the next minute's), at most ``HOLD_S``.
 
 SIGINT and SIGTERM stop the spin loop of :meth:`Recorder.run` between two rounds of callbacks
 (never inside a write); :func:`t1d_ros.run.run_node` then calls :meth:`Recorder.close`, which
@@ -14,7 +16,7 @@ signals are ignored until the process exits.
 Crash safety: every ``FLUSH_S`` of wall time the pending MCAP chunk is closed and the file
 flushed to the operating system, so a recorder killed at any moment (SIGKILL, OOM killer)
 leaves a file of complete chunks plus at most one torn record, and loses only the messages of
-its last ``FLUSH_S`` (plus the time they waited in a queue, milliseconds). Such a bag has no
+its last ``FLUSH_S`` (plus the time they waited in a queue or for their /clock). Such a bag has no
 MCAP summary and no metadata.yaml: :func:`t1d_ap.bag.open_bag` reads it through a repaired
 copy and ``t1d-ap repair`` repairs it on disk. While it writes, the recorder holds an exclusive
 ``flock`` on the MCAP, which tells a reader that the bag is still being recorded. With sqlite3
@@ -72,6 +74,9 @@ QUIET_S = 0.05
 POLL_S = 0.005
 #: Period (s) of the executor rounds (parameter services, time source).
 SPIN_PERIOD_S = 0.1
+#: Longest (s of wall time) a message sent after the newest /clock seen waits for a later one
+#: before it is stamped with the newest (see Recorder._record).
+HOLD_S = 1.0
 #: Wall-clock period (s) of the chunk flushes: a SIGKILL loses at most this much of recording.
 #: Each flush that has messages adds one chunk (its index costs about 150 bytes of memory until
 #: close): 7 MB a day of continuous wall-clock recording.
@@ -162,6 +167,10 @@ class ClockMarks:
         if len(self._wall) > 2 * self.KEEP:
             del self._wall[:self.KEEP], self._sim[:self.KEEP]
 
+    def newest(self) -> int | None:
+        """Return when the newest /clock seen was sent (its source timestamp, ns), or None."""
+        return self._wall[-1] if self._wall else None
+
     def at(self, wall_ns: int) -> int | None:
         """Return the sim time (ns) of the last /clock sent at or before ``wall_ns``, or None."""
         i = bisect.bisect_right(self._wall, wall_ns) if wall_ns else 0
@@ -185,6 +194,8 @@ class Recorder(Node):
         self._held = HeldGroup() if held else None
         self._stopping = False
         self._next_flush = 0.0
+        # (taken at, topic, data, info) of messages waiting for a later /clock, in arrival order.
+        self._pending: list[tuple[float, str, bytes, dict]] = []
         try:
             super().__init__('recorder', **node_kwargs)
             self._setup()
@@ -324,7 +335,47 @@ class Recorder(Node):
         return self.get_clock().now().nanoseconds if marked_ns is None else marked_ns
 
     def _record(self, topic: str, data: bytes, info: dict):
-        """Write one received message (raw CDR bytes) to the bag."""
+        """Write one received message (raw CDR bytes) to the bag, or hold it for its /clock.
+
+        A message is stamped with the last /clock sent before it, but a /clock lost on its way
+        here and resent by its writer (a full shared-memory port) arrives after the messages
+        sent after it: stamped at once, those read one minute early (3 of 241 heart-rate
+        samples in one loaded run). /clock has one writer and reliable delivery is in order,
+        so once a /clock sent after a message has arrived, every /clock sent before it has
+        too: until then (at most ``HOLD_S``, or the close) the message waits.
+        """
+        if self._clock_topic is not None:
+            if topic == self._clock_topic:
+                self._write(topic, data, info)
+                if self._pending:
+                    self._release(self._marks.newest())
+                return
+            sent, newest = info.get('source_timestamp'), self._marks.newest()
+            if self._pending or (sent and newest is not None and sent > newest):
+                self._pending.append((time.monotonic(), topic, data, info))
+                return
+        self._write(topic, data, info)
+
+    def _release(self, before_ns: int | None = None, taken_before: float | None = None) -> None:
+        """Write the held messages that may go now, in their arrival order.
+
+        Those sent before ``before_ns`` (ns, source time), or taken before ``taken_before``
+        (monotonic s); with neither given, all of them.
+        """
+        keep: list[tuple[float, str, bytes, dict]] = []
+        for entry in self._pending:
+            taken, topic, data, info = entry
+            if keep or not (
+                    (before_ns is None and taken_before is None)
+                    or (before_ns is not None and info.get('source_timestamp', 0) < before_ns)
+                    or (taken_before is not None and taken < taken_before)):
+                keep.append(entry)   # the rest waits behind it: one topic stays in order
+            else:
+                self._write(topic, data, info)
+        self._pending = keep
+
+    def _write(self, topic: str, data: bytes, info: dict):
+        """Write one message to the bag, stamped (:meth:`_stamp_ns`)."""
         self._open_writer().write(self._connection(topic), self._stamp_ns(topic, data, info),
                                   data)
         self._counts[topic] += 1
@@ -420,6 +471,8 @@ class Recorder(Node):
                 if topic != self._clock_topic)
         else:
             taken = self._take_all()
+        if self._pending:
+            self._release(taken_before=time.monotonic() - HOLD_S)
         if time.monotonic() >= self._next_flush:
             self.flush()
         return taken
@@ -487,6 +540,7 @@ class Recorder(Node):
         if self._writer is None:
             return 0
         drained = self._drain()
+        self._release()
         for topic in self._topics:
             self._connection(topic)  # a topic that stayed silent is listed with 0 messages
         self._close_writer()

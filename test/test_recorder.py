@@ -219,6 +219,51 @@ def test_close_drains_queued_messages(ros_domain, tmp_path, monkeypatch):
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")  # lark, under rclpy
+def test_a_message_waits_for_a_clock_resent_after_it(ros_domain, tmp_path, monkeypatch):
+    """A /clock that arrives after a message sent after it (lost, then resent by its writer)
+    still stamps that message: it waits until a /clock sent after it has come.
+
+    The messages go straight into the node's recording path, with the DDS source times of a
+    resent /clock (its sending order is not what arrives); stamped at once, the heart rate read
+    minute 1 (seen in a loaded test run: 3 of 241 samples one minute early).
+    """
+    monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros'))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def clock(minute):
+        msg = store.types['rosgraph_msgs/msg/Clock'](
+            clock=store.types['builtin_interfaces/msg/Time'](sec=60 * minute, nanosec=0))
+        return bytes(store.serialize_cdr(msg, 'rosgraph_msgs/msg/Clock'))
+
+    def value(x):
+        return bytes(store.serialize_cdr(store.types['std_msgs/msg/Float64'](data=x),
+                                         'std_msgs/msg/Float64'))
+    bag = tmp_path / 'bag'
+    recorder = Recorder(context=ctx, namespace=NS, parameter_overrides=[
+        Parameter('bag_path', value=str(bag)), Parameter('use_sim_time', value=True)])
+    try:
+        hr, cgm = f'{NS}/heart_rate', f'{NS}/cgm'
+        recorder._record('/clock', clock(1), {'source_timestamp': 100})
+        recorder._record(hr, value(71.0), {'source_timestamp': 150})   # after minute 1
+        recorder._record(hr, value(72.0), {'source_timestamp': 250})   # sent after minute 2 ...
+        recorder._record('/clock', clock(2), {'source_timestamp': 200})  # ... which comes late
+        recorder._record(cgm, value(120.0), {'source_timestamp': 260})
+        recorder._record('/clock', clock(3), {'source_timestamp': 300})
+        recorder._record(hr, value(73.0), {'source_timestamp': 350})   # no later /clock: close
+        assert recorder.close() == 0
+    finally:
+        recorder.destroy_node()
+        ctx.try_shutdown()
+    topics = read_trial_bag(bag, NS)
+    np.testing.assert_array_equal(topics['heart_rate'][0] // 60_000_000_000, [1, 2, 3])
+    np.testing.assert_array_equal(topics['heart_rate'][1], [71.0, 72.0, 73.0])
+    assert topics['cgm'][0].tolist() == [2 * 60_000_000_000]
+
+
+@pytest.mark.timeout(60)
 def test_throughput_keeps_up(procs, tmp_path):
     """A sustained 2000 msgs/s for 2 s on one topic is recorded whole (a busy CI machine)."""
     recorder, bag = start_recorder(procs, tmp_path, 'ready_topics:=[bg]')
