@@ -194,8 +194,9 @@ class Recorder(Node):
         self._held = HeldGroup() if held else None
         self._stopping = False
         self._next_flush = 0.0
-        # (taken at, topic, data, info) of messages waiting for a later /clock, in arrival order.
-        self._pending: list[tuple[float, str, bytes, dict]] = []
+        # (taken at, topic, data, info, stamp ns or None: from the marks when written) of the
+        # messages waiting for a later /clock, and of those queued behind them, in arrival order.
+        self._pending: list[tuple[float, str, bytes, dict, int | None]] = []
         try:
             super().__init__('recorder', **node_kwargs)
             self._setup()
@@ -351,8 +352,14 @@ class Recorder(Node):
                     self._release(self._marks.newest())
                 return
             sent, newest = info.get('source_timestamp'), self._marks.newest()
-            if self._pending or (sent and newest is not None and sent > newest):
-                self._pending.append((time.monotonic(), topic, data, info))
+            if sent and newest is not None and sent > newest:
+                self._pending.append((time.monotonic(), topic, data, info, None))
+                return
+            if self._pending:
+                # Its stamp is known now (a message sent before the first /clock takes the
+                # node's clock, which moves on); it waits only to stay behind the held ones.
+                self._pending.append((time.monotonic(), topic, data, info,
+                                      self._stamp_ns(topic, data, info)))
                 return
         self._write(topic, data, info)
 
@@ -362,22 +369,23 @@ class Recorder(Node):
         Those sent before ``before_ns`` (ns, source time), or taken before ``taken_before``
         (monotonic s); with neither given, all of them.
         """
-        keep: list[tuple[float, str, bytes, dict]] = []
+        keep: list[tuple[float, str, bytes, dict, int | None]] = []
         for entry in self._pending:
-            taken, topic, data, info = entry
+            taken, topic, data, info, stamp_ns = entry
             if keep or not (
                     (before_ns is None and taken_before is None)
                     or (before_ns is not None and info.get('source_timestamp', 0) < before_ns)
                     or (taken_before is not None and taken < taken_before)):
                 keep.append(entry)   # the rest waits behind it: one topic stays in order
             else:
-                self._write(topic, data, info)
+                self._write(topic, data, info, stamp_ns)
         self._pending = keep
 
-    def _write(self, topic: str, data: bytes, info: dict):
-        """Write one message to the bag, stamped (:meth:`_stamp_ns`)."""
-        self._open_writer().write(self._connection(topic), self._stamp_ns(topic, data, info),
-                                  data)
+    def _write(self, topic: str, data: bytes, info: dict, stamp_ns: int | None = None):
+        """Write one message to the bag, stamped ``stamp_ns`` (None: :meth:`_stamp_ns`)."""
+        if stamp_ns is None:
+            stamp_ns = self._stamp_ns(topic, data, info)
+        self._open_writer().write(self._connection(topic), stamp_ns, data)
         self._counts[topic] += 1
 
     def _on_message(self, topic: str, data: bytes, info: dict):
