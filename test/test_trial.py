@@ -19,7 +19,7 @@ from t1d_ap.report import bag_traces
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import run_trial, TrialFailed
 from t1d_ap.testing.bags import message_counts, raw_streams
-from t1d_ap.testing.processes import wait_until
+from t1d_ap.testing.processes import poll_until, wait_until
 from virtual_patient.params import get_patient
 from virtual_patient.simulator import simulate
 
@@ -199,8 +199,8 @@ controller:
 
 
 def test_a_recorder_stalled_late_in_the_trial_loses_no_message(tmp_path):
-    """The recorder stopped (SIGSTOP) from minute 300 to 520 of 600: every message is in the
-    bag.
+    """The recorder stopped (SIGSTOP) from minute 300 to 520 of 600 (at most 0.6 s): every
+    message is in the bag.
 
     Its shared-memory port overflows meanwhile, and what was dropped there comes back only
     through a writer's heartbeat and only while the writer still holds it. Before the
@@ -225,7 +225,10 @@ def test_a_recorder_stalled_late_in_the_trial_loses_no_message(tmp_path):
         os.kill(int(recorder), signal.SIGSTOP)
         try:
             # The patient's minutes advance meanwhile: lockstep does not wait for the recorder.
-            wait_until(lambda: _sim_minute(progress) >= 520, 60, 'sim minute 520')
+            # At most 0.6 s: a process stopped for longer may lose its shared-memory port to Fast
+            # DDS's 1-s health check, and with it every later message (seen once on a loaded
+            # run: 263 minutes lost; the trial then fails saying so, check_bag_complete).
+            poll_until(lambda: _sim_minute(progress) >= 520, 0.6)
         finally:
             os.kill(int(recorder), signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
