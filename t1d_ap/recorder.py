@@ -369,17 +369,16 @@ class Recorder(Node):
         Those sent before ``before_ns`` (ns, source time), or taken before ``taken_before``
         (monotonic s); with neither given, all of them.
         """
-        keep: list[tuple[float, str, bytes, dict, int | None]] = []
-        for entry in self._pending:
-            taken, topic, data, info, stamp_ns = entry
-            if keep or not (
-                    (before_ns is None and taken_before is None)
+        everything = before_ns is None and taken_before is None
+        released = 0
+        for taken, topic, data, info, stamp_ns in self._pending:
+            if not (everything
                     or (before_ns is not None and info.get('source_timestamp', 0) < before_ns)
                     or (taken_before is not None and taken < taken_before)):
-                keep.append(entry)   # the rest waits behind it: one topic stays in order
-            else:
-                self._write(topic, data, info, stamp_ns)
-        self._pending = keep
+                break   # the rest waits behind it: one topic stays in order
+            self._write(topic, data, info, stamp_ns)
+            released += 1
+        del self._pending[:released]
 
     def _write(self, topic: str, data: bytes, info: dict, stamp_ns: int | None = None):
         """Write one message to the bag, stamped ``stamp_ns`` (None: :meth:`_stamp_ns`)."""

@@ -447,13 +447,16 @@ def check_bag_complete(bag_path: Path, minutes: int) -> None:
     without a word: a recorder stalled for 0.5 s once cost a day's bag 35 minutes of /bg, and
     its time in range read 93.4 % instead of 90.5 %.
     """
+    from t1d_ap.bag import BagError, inspect_bag
     try:
-        info = yaml.safe_load((bag_path / 'metadata.yaml').read_text())
-        counts = {entry['topic_metadata']['name']: int(entry['message_count'])
-                  for entry in info['rosbag2_bagfile_information']['topics_with_message_count']}
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+        files = inspect_bag(bag_path)
+    except BagError as exc:
+        raise TrialFailed(str(exc)) from None
+    if files.metadata is None:
         raise TrialFailed(f'{bag_path}: no readable metadata.yaml after the recorder closed the '
-                          f'bag ({exc!r})') from None
+                          f'bag ({files.metadata_problem or "missing"})')
+    counts = {entry['topic_metadata']['name']: int(entry.get('message_count', 0))
+              for entry in files.metadata.get('topics_with_message_count', [])}
     short = [f'{topic} {counts.get(topic, 0)}' for topic in PER_MINUTE_TOPICS
              if counts.get(topic, 0) != minutes + 1]
     if short:

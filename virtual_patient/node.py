@@ -433,17 +433,16 @@ class VirtualPatient(Node):
                                 self.pub_exercise, self.pub_profile, self.pub_diag,
                                 self.pub_clock, self.pub_hr) if pub is not None]
         now = Duration(seconds=0)
-        deadline = time.monotonic() + ACK_BUDGET_S
-        while True:
-            pubs = [pub for pub in pubs if not pub.wait_for_all_acked(now)]
-            if not pubs:
-                return True
-            if time.monotonic() >= deadline or not self.context.ok():
-                self.get_logger().warning(
-                    f'{", ".join(pub.topic_name for pub in pubs)}: not acknowledged by every '
-                    f'reader after {ACK_BUDGET_S:g} s; exiting anyway')
-                return False
-            spin_once(executor, self, 0.005)
+
+        def acknowledged() -> bool:
+            pubs[:] = [pub for pub in pubs if not pub.wait_for_all_acked(now)]
+            return not pubs
+        if self._spin_until(executor, acknowledged, ACK_BUDGET_S):
+            return True
+        self.get_logger().warning(f'{", ".join(pub.topic_name for pub in pubs)}: not '
+                                  f'acknowledged by every reader after {ACK_BUDGET_S:g} s; '
+                                  'exiting anyway')
+        return False
 
     def _write_finished(self):
         """Say the run is complete (``<progress_file>.done``): nothing more will be published.
