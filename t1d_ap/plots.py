@@ -6,8 +6,9 @@ imports this module is left alone, and no figure is kept in pyplot's registry (e
 released when the function returns; there is nothing to close).
 
 Every figure is ``FIGSIZE_IN`` at ``DPI`` (10 x 7 in at 100 dpi = 1000 x 700 px) whatever its
-content, because the layout is 'constrained' (never ``bbox_inches='tight'``, which would
-change the size). Times are given in minutes and drawn in hours.
+content (never ``bbox_inches='tight'``, which would change the size): a trial's or a
+population's panels have fixed margins (:func:`new_figure`), which save the second draw a
+computed layout costs at every save. Times are given in minutes and drawn in hours.
 
 Markers follow the paper's figures: exercise start a dashed red line, exercise end a dashed
 yellow line, a meal a dashed purple line.
@@ -24,6 +25,7 @@ yellow line, a meal a dashed purple line.
 from __future__ import annotations
 
 import os
+from typing import Literal
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -46,18 +48,41 @@ BOLUS_COLOR = 'navy'
 BAND_ALPHA = 0.3
 # PNGs carry no matplotlib version, so the same figure gives the same bytes after an upgrade.
 _PNG_METADATA = {'Software': None}
+#: Figure fractions of the fixed layout: room for a tick label of 4 digits and its axis label
+#: on the left, the time axis's ticks and label at the bottom.
+FIXED_MARGINS = {'left': 0.08, 'right': 0.985, 'bottom': 0.075, 'top': 0.975, 'hspace': 0.1}
+#: Top of the axes when the figure or its single axes carries a title.
+TITLED_TOP = 0.935
 
 
 # --------------------------------------------------------------------------- helpers
 
-def _new_figure(nrows: int):
-    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout='constrained')
+def new_figure(nrows: int, ncols: int = 1,
+               sharex: Literal['none', 'all', 'row', 'col'] | bool = True,
+               layout: Literal['fixed', 'constrained'] = 'fixed'):
+    """Return a ``FIGSIZE_IN`` figure on the Agg canvas and its (nrows, ncols) axes.
+
+    ``layout='fixed'``: the margins of :data:`FIXED_MARGINS`, for figures of stacked panels
+    with a shared time axis (a trial, a population), whose labels fit them. 'constrained'
+    computes the margins at every save from the drawn labels: figures with twin axes or
+    columns need it, at the cost of a second draw (about 0.5 s a figure here).
+    """
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI,
+                 layout='constrained' if layout == 'constrained' else None)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, 1, sharex=True, squeeze=False)[:, 0]
+    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    if layout == 'fixed':
+        fig.subplots_adjust(**FIXED_MARGINS)
     return fig, axes
 
 
-def _save(fig, path) -> str:
+def _with_title_room(fig) -> None:
+    """Lower the top margin of a fixed-layout figure for its suptitle or axes title."""
+    fig.subplots_adjust(top=TITLED_TOP)
+
+
+def save_png(fig, path) -> str:
+    """Write ``fig`` to ``path`` as a PNG without a software tag; return the path."""
     path = os.fspath(path)
     fig.savefig(path, format='png', dpi=DPI, metadata=_PNG_METADATA)
     return path
@@ -192,7 +217,8 @@ def trial_figure(path, t_min, bg, cgm, hr, insulin_u_per_h, events: dict | None 
     if cgm is not None:
         ct = t if cgm_t_min is None else _time_axis(cgm_t_min)
         cgm = _series(ct, cgm, 'cgm')
-    fig, (ax_g, ax_hr, ax_i) = _new_figure(3)
+    fig, axes = new_figure(3)
+    ax_g, ax_hr, ax_i = axes[:, 0]
 
     ax_g.axhspan(70, 180, color='tab:green', alpha=0.06, lw=0)
     ax_g.axhline(70, color='grey', ls=':', lw=1, label='70 / 180 mg/dL')
@@ -246,7 +272,8 @@ def trial_figure(path, t_min, bg, cgm, hr, insulin_u_per_h, events: dict | None 
             ax.legend(loc='upper right', fontsize=8, ncols=2)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+        _with_title_room(fig)
+    return save_png(fig, path)
 
 
 def nan_percentiles(x, q, axis: int = 0):
@@ -339,7 +366,8 @@ def population_figure(path, t_min, traces, ylabel: str, title: str | None = None
     pops = [(label, _population(t, traces, 'traces'))]
     if traces2 is not None:
         pops.append((label2, _population(t, traces2, 'traces2')))
-    fig, (ax,) = _new_figure(1)
+    fig, axes = new_figure(1)
+    ax = axes[0, 0]
     for level in hlines:
         ax.axhline(float(level), color='grey', ls=':', lw=1)
     for (name, x), color in zip(pops, POPULATION_COLORS):
@@ -358,4 +386,5 @@ def population_figure(path, t_min, traces, ylabel: str, title: str | None = None
     ax.legend(loc='upper right', fontsize=9)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+        _with_title_room(fig)
+    return save_png(fig, path)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from t1d_ap.forkserver import ForkedProcess, ForkServer, NODE_MODULES, ServerGone
 from t1d_ros.environment import DISCOVERY_RANGE_VAR, LOCALHOST, use_fast_heartbeat
 
 DOMAIN_LOCK_DIR = Path(os.environ.get('T1D_AP_DOMAIN_LOCKS', '/tmp/t1d_ap_domains'))
@@ -186,16 +187,26 @@ class Child:
     name: str
     argv: list
     log_path: Path
-    process: subprocess.Popen | None = None
+    process: subprocess.Popen | ForkedProcess | None = None
     _log: IO[bytes] | None = field(default=None, repr=False)
 
-    def start(self, env: dict) -> None:
+    def start(self, env: dict, server: ForkServer | None = None) -> None:
         """Start the process in a session of its own, output to its log file.
 
         Its own session keeps a terminal's Ctrl-C from reaching it before the orchestrator
         decides; the parent-death signal makes it stop (SIGTERM: bag closed) if the
-        orchestrator itself is killed, so no node outlives it.
+        orchestrator itself is killed, so no node outlives it. With ``server``, a node module
+        of ours (``python -m MODULE ...``, :data:`t1d_ap.forkserver.NODE_MODULES`) is forked
+        by it, its imports and kernels already loaded; a server that has gone is replaced by
+        a plain start.
         """
+        module = _node_module(self.argv)
+        if server is not None and module is not None:
+            try:
+                self.process = server.spawn(module, self.argv[3:], env, self.log_path)
+                return
+            except ServerGone:
+                pass
         self._log = open(self.log_path, 'wb')
         self.process = subprocess.Popen(self.argv, env=env, stdout=self._log,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -235,6 +246,14 @@ def _die_with_parent() -> None:
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:  # not Linux: supervision still stops children on every normal exit
         pass
+
+
+def _node_module(argv) -> str | None:
+    """Return MODULE of ``[sys.executable, '-m', MODULE, ...]`` for a node of ours, else None."""
+    if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == '-m' \
+            and argv[2] in NODE_MODULES:
+        return argv[2]
+    return None
 
 
 def node_argv(module: str, params_file: Path, extra: list | None = None) -> list:

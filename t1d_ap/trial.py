@@ -33,6 +33,7 @@ from pathlib import Path
 
 import yaml
 
+from t1d_ap import forkserver
 from t1d_ap.processes import (
     Child, child_environment, clean_shared_memory, domain_in_use, DomainReservation, node_argv,
     STOP_GRACE_S, stop_all)
@@ -421,9 +422,10 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
         else:
             ours = [Child(name, node_argv(module, params_file, extra_args.get(name)),
                           log_dir / f'{name}.log') for name, module in modules]
+        server = None if single_process else forkserver.shared()
         for child in ours:
             children.append(child)
-            child.start(env)
+            child.start(env, server)
         _supervise(children, timeout_s, stall_s, progress, external=argv is not None)
     finally:
         # Children stopped this way remove their own shared memory; what a SIGKILL leaves

@@ -87,6 +87,9 @@ def run(args) -> int:
     from t1d_ap.trial import controller_argv
     from virtual_patient.params import resolve_patients
 
+    if getattr(args, 'scheduler', None) is None and not getattr(args, 'single_process', False):
+        from t1d_ap import forkserver
+        forkserver.shared()   # the nodes' imports and kernels load while this reads on
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = replace(scenario, seed=args.seed)

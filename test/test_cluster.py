@@ -69,15 +69,27 @@ def _wait(condition, timeout_s, what):
     raise AssertionError(f'timed out after {timeout_s} s waiting for {what}')
 
 
-def _node_parent(params_file: Path):
-    """Return the pid of the process that started a node with ``params_file``, or None."""
+def _parent(pid: int) -> int:
+    return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
+
+
+def _worker_running(params_file: Path, workers) -> int | None:
+    """Return the worker process a node with ``params_file`` runs under, or None.
+
+    The node's parent is the worker's fork server (t1d_ap.forkserver), or the worker itself.
+    """
     needle = str(params_file).encode()
     for proc in Path('/proc').glob('[0-9]*'):
         try:
-            if needle in (proc / 'cmdline').read_bytes():
-                return int((proc / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            if needle not in (proc / 'cmdline').read_bytes():
+                continue
+            pid = int(proc.name)
+            while pid > 1 and pid not in workers:
+                pid = _parent(pid)
         except (OSError, ValueError, IndexError):
             continue
+        if pid in workers:
+            return pid
     return None
 
 
@@ -98,9 +110,9 @@ def test_cluster_trials_equal_jobs_and_survive_a_lost_worker(tmp_path, client):
     run = _cli('trial', str(scenario), '--patients', PATIENTS, '--seed', '5',
                '--scheduler', client.scheduler.address, '--out', str(out))
     # Kill the worker as soon as adult#001's nodes run under it (the trial is under way).
-    worker = _wait(lambda: _node_parent(out / 'adult001' / 'params.yaml'), 180,
+    workers = set(client.run(os.getpid).values())
+    worker = _wait(lambda: _worker_running(out / 'adult001' / 'params.yaml', workers), 180,
                    "adult#001's nodes")
-    assert worker in client.run(os.getpid).values()  # a worker process, not the client
     os.kill(worker, signal.SIGKILL)
     stdout, stderr = run.communicate(timeout=420)
     jobs_out, jobs_err = jobs.communicate(timeout=420)

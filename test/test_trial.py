@@ -5,6 +5,7 @@ Every trial runs real node processes over DDS in a ROS domain reserved for it.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -47,14 +48,22 @@ _NODE_TOPICS = ('/heart_rate', '/cgm', '/bg', '/insulin/basal_rate', '/insulin/b
                 '/meal/announcement', '/clock', '/patient/profile')
 
 
-def test_lockstep_trial_is_deterministic_and_closed_loop_acts(tmp_path, reference_trial):
+def test_lockstep_trial_is_deterministic_and_closed_loop_acts(
+        tmp_path, reference_trial, monkeypatch):
     """A second lockstep run with the same seed: the same bytes on every topic the nodes publish.
 
     The predictions are published at the same sim minutes too. (The recorder stamps a heart rate
     with the last /clock it has taken, which races between runs: other stamps are not compared.)
+    The second run starts each node with an interpreter of its own (``T1D_AP_FORKSERVER=0``),
+    the reference's were forked by the fork server: forking changes nothing either.
     """
     scenario, a = reference_trial
+    monkeypatch.setenv('T1D_AP_FORKSERVER', '0')
     b = run_trial(scenario, 'adult#004', tmp_path / 'b')
+    # Forked, the patient's model was loaded before it started (a plain start: 1-2 s).
+    ready = re.search(r'model ready in ([\d.]+) s',
+                      (a.out_dir / 'logs' / 'virtual_patient.log').read_text())
+    assert ready and float(ready[1]) < 0.5
     # The answer to the last sample may come after the patient has gone: earlier minutes only.
     end_ns = scenario.duration_min * 60 * 10**9
     ra, rb = (raw_streams(r.bag_path, _NODE_TOPICS, end_ns, stamps=True) for r in (a, b))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Literal
 
@@ -22,22 +21,14 @@ BODE_W_RAD_PER_MIN = np.logspace(-4.0, 0.0, 241)
 
 def _figure(nrows: int, ncols: int = 1,
             sharex: Literal['none', 'all', 'row', 'col'] | bool = True):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from t1d_ap.plots import DPI, FIGSIZE_IN
-    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout='constrained')
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
-    return fig, axes
+    """Return a figure of the paper's kind (twin axes, columns): its margins computed."""
+    from t1d_ap.plots import new_figure
+    return new_figure(nrows, ncols, sharex, layout='constrained')
 
 
 def _save(fig, path) -> str:
-    from t1d_ap.plots import DPI
-    path = os.fspath(path)
-    # No software tag: the same figure gives the same bytes after a matplotlib upgrade.
-    fig.savefig(path, format='png', dpi=DPI, metadata={'Software': None})
-    return path
+    from t1d_ap.plots import save_png
+    return save_png(fig, path)
 
 
 def exercise_states_figure(path, states: ExerciseStates) -> str:
