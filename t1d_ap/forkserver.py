@@ -269,6 +269,9 @@ def main(argv=None) -> int:
 class ForkedProcess:
     """A node process forked by the server: the ``subprocess.Popen`` calls a trial makes."""
 
+    #: Its stdin is /dev/null: no pipe to close.
+    stdin = None
+
     def __init__(self, server: 'ForkServer', pid: int, args: list):
         self._server = server
         self.pid = pid

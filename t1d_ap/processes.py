@@ -200,7 +200,7 @@ class Child:
         by it, its imports and kernels already loaded; a server that has gone is replaced by
         a plain start.
         """
-        module = _node_module(self.argv)
+        module = node_module(self.argv)
         if server is not None and module is not None:
             try:
                 self.process = server.spawn(module, self.argv[3:], env, self.log_path)
@@ -248,7 +248,7 @@ def _die_with_parent() -> None:
         pass
 
 
-def _node_module(argv) -> str | None:
+def node_module(argv) -> str | None:
     """Return MODULE of ``[sys.executable, '-m', MODULE, ...]`` for a node of ours, else None."""
     if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == '-m' \
             and argv[2] in NODE_MODULES:

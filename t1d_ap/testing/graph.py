@@ -32,6 +32,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Bool, Float64, Float64MultiArray  # noqa: E402
 
+from t1d_ap import forkserver  # noqa: E402
 from t1d_ap.closed_loop import Action, as_scenario, Observation  # noqa: E402
 from t1d_ap.processes import (  # noqa: E402
     child_environment, clean_shared_memory, DomainReservation, node_argv)
@@ -200,9 +201,10 @@ class PatientGraph:
         try:
             self._start_test_node()
             env = child_environment(self._domain.domain_id, log_dir / 'ros')
+            server = forkserver.shared()
             for name, module, extra in modules:
                 self.children.append(Proc(name, node_argv(module, params_file, extra), env,
-                                          log_dir))
+                                          log_dir, server=server))
             self._wait_held_at_zero()
         except BaseException:
             self.close()

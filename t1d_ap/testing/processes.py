@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 from signal import SIGKILL, SIGTERM
 
-from t1d_ap.processes import _die_with_parent, child_environment
+from t1d_ap.forkserver import ForkedProcess, ForkServer, ServerGone
+from t1d_ap.processes import _die_with_parent, child_environment, node_module
 
 #: Interval of a poll of a condition without a spin of its own, s.
 POLL_S = 0.02
@@ -103,10 +104,14 @@ class Proc:
         Give it a pipe on stdin (:meth:`close_stdin` then tells it to leave); default: none.
     stderr_apart : bool
         Write stderr to ``<name>.err`` (:meth:`errors`), not into the log.
+    server : ForkServer, optional
+        Fork a node of ours (``python -m MODULE``, :data:`t1d_ap.forkserver.NODE_MODULES`)
+        from this server instead of starting an interpreter (not with ``stdin`` or
+        ``stderr_apart``).
     """
 
     def __init__(self, name: str, argv, env: dict, log_dir, stdin: bool = False,
-                 stderr_apart: bool = False):
+                 stderr_apart: bool = False, server: ForkServer | None = None):
         self.name = name
         self.argv = [str(arg) for arg in argv]
         self.log_path = Path(log_dir) / f'{name}.log'
@@ -114,13 +119,22 @@ class Proc:
         self._files = [open(self.log_path, 'wb')]
         if self.err_path is not None:
             self._files.append(open(self.err_path, 'wb'))
-        # Its own session: a signal reaches its process group (the node and what it started),
-        # not the test's; the parent-death signal ends it should the test process die.
-        self.popen = subprocess.Popen(
-            self.argv, env=env, stdout=self._files[0],
-            stderr=self._files[-1] if stderr_apart else subprocess.STDOUT,
-            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, start_new_session=True,
-            preexec_fn=_die_with_parent)
+        popen: subprocess.Popen | ForkedProcess | None = None
+        module = node_module(self.argv)
+        if server is not None and module is not None and not stdin and not stderr_apart:
+            try:   # a node of ours, forked with its imports done (t1d_ap.forkserver)
+                popen = server.spawn(module, self.argv[3:], env, self.log_path)
+            except ServerGone:
+                pass
+        if popen is None:
+            # Its own session: a signal reaches its process group (the node and what it
+            # started), not the test's; the parent-death signal ends it should the test die.
+            popen = subprocess.Popen(
+                self.argv, env=env, stdout=self._files[0],
+                stderr=self._files[-1] if stderr_apart else subprocess.STDOUT,
+                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, start_new_session=True,
+                preexec_fn=_die_with_parent)
+        self.popen = popen
 
     @property
     def pid(self) -> int:
