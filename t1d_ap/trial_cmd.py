@@ -80,6 +80,11 @@ def parse_speed(text: str):
 
 def run(args) -> int:
     """Run the trials and write the reports."""
+    if getattr(args, 'scheduler', None) is None and not getattr(args, 'single_process', False):
+        from t1d_ap import forkserver
+        # First: the nodes' imports and kernels (2 s) load while this process imports its own
+        # modules and reads the scenario.
+        forkserver.shared()
     from dataclasses import replace
 
     from t1d_ap.processes import OutputLock
@@ -87,9 +92,6 @@ def run(args) -> int:
     from t1d_ap.trial import controller_argv
     from virtual_patient.params import resolve_patients
 
-    if getattr(args, 'scheduler', None) is None and not getattr(args, 'single_process', False):
-        from t1d_ap import forkserver
-        forkserver.shared()   # the nodes' imports and kernels load while this reads on
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = replace(scenario, seed=args.seed)
