@@ -66,10 +66,14 @@ def enabled(environ=None) -> bool:
     return value.strip().lower() not in ('0', 'off', 'false', 'no')
 
 
-def _die_with_parent(sig=signal.SIGTERM) -> None:
+def die_with_parent() -> None:
+    """In a child: ask Linux for SIGTERM when the parent (thread) dies (PR_SET_PDEATHSIG).
+
+    Every process a trial starts asks for it, so that none outlives the orchestrator.
+    """
     try:
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, sig)
-    except OSError:   # not Linux: the server's own SIGTERM handling still stops children
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:   # not Linux: supervision still stops children on every normal exit
         pass
 
 
@@ -108,7 +112,9 @@ def _run_child(request: dict, events_fd: int) -> None:
     code = 1
     try:
         os.setsid()
-        _die_with_parent()
+        die_with_parent()
+        if os.getppid() != request['server_pid']:   # it died before the line above
+            return
         for sig in (signal.SIGTERM, signal.SIGCHLD, signal.SIGHUP):
             signal.signal(sig, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -176,6 +182,7 @@ class _Server:
     def _fork(self, request: dict) -> None:
         for stream in (sys.stdout, sys.stderr, self.events):
             stream.flush()
+        request['server_pid'] = os.getpid()
         pid = os.fork()
         if pid == 0:
             _run_child(request, self.events.fileno())
@@ -329,7 +336,7 @@ class ForkServer:
             self._popen = subprocess.Popen(
                 [sys.executable, '-m', 't1d_ap.forkserver', *self._modules],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                env=self._env, start_new_session=True, preexec_fn=_die_with_parent)
+                env=self._env, start_new_session=True, preexec_fn=die_with_parent)
         except OSError:
             pass
         finally:

@@ -12,7 +12,6 @@ plus localhost-only discovery and its domain. An output directory is held with a
 
 from __future__ import annotations
 
-import ctypes
 import fcntl
 import os
 import random
@@ -25,13 +24,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from t1d_ap.forkserver import ForkedProcess, ForkServer, NODE_MODULES, ServerGone
+from t1d_ap.forkserver import (
+    die_with_parent, ForkedProcess, ForkServer, NODE_MODULES, ServerGone)
 from t1d_ros.environment import DISCOVERY_RANGE_VAR, LOCALHOST, use_fast_heartbeat
 
 DOMAIN_LOCK_DIR = Path(os.environ.get('T1D_AP_DOMAIN_LOCKS', '/tmp/t1d_ap_domains'))
 DOMAIN_RANGE = (10, 230)  # IDs above 232 fail at node creation (ROS_NOTES.md)
 STOP_GRACE_S = 4.0
-PR_SET_PDEATHSIG = 1
 # RTPS well-known ports (DDSI-RTPS 9.6.1.1): domain d owns PB + DG d .. PB + DG (d + 1) - 1.
 RTPS_PORT_BASE = 7400
 RTPS_DOMAIN_GAIN = 250
@@ -200,17 +199,13 @@ class Child:
         by it, its imports and kernels already loaded; a server that has gone is replaced by
         a plain start.
         """
-        module = node_module(self.argv)
-        if server is not None and module is not None:
-            try:
-                self.process = server.spawn(module, self.argv[3:], env, self.log_path)
-                return
-            except ServerGone:
-                pass
+        self.process = fork_node(server, self.argv, env, self.log_path)
+        if self.process is not None:
+            return
         self._log = open(self.log_path, 'wb')
         self.process = subprocess.Popen(self.argv, env=env, stdout=self._log,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True, preexec_fn=_die_with_parent)
+                                        start_new_session=True, preexec_fn=die_with_parent)
 
     @property
     def returncode(self):
@@ -240,20 +235,19 @@ class Child:
         return '\n'.join(text[-lines:])
 
 
-def _die_with_parent() -> None:
-    """In the child: ask Linux for SIGTERM when the parent (thread) dies (PR_SET_PDEATHSIG)."""
+def fork_node(server: ForkServer | None, argv, env: dict, log_path) -> ForkedProcess | None:
+    """Fork ``argv`` from ``server`` if it is a node of ours; None otherwise, or if it has gone.
+
+    A node of ours: ``[sys.executable, '-m', MODULE, ...]`` with MODULE in
+    :data:`t1d_ap.forkserver.NODE_MODULES`. Its output goes to ``log_path``.
+    """
+    if server is None or len(argv) < 3 or argv[0] != sys.executable or argv[1] != '-m' \
+            or argv[2] not in NODE_MODULES:
+        return None
     try:
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:  # not Linux: supervision still stops children on every normal exit
-        pass
-
-
-def node_module(argv) -> str | None:
-    """Return MODULE of ``[sys.executable, '-m', MODULE, ...]`` for a node of ours, else None."""
-    if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == '-m' \
-            and argv[2] in NODE_MODULES:
-        return argv[2]
-    return None
+        return server.spawn(argv[2], argv[3:], env, log_path)
+    except ServerGone:   # started as a plain process instead
+        return None
 
 
 def node_argv(module: str, params_file: Path, extra: list | None = None) -> list:

@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 from signal import SIGKILL, SIGTERM
 
-from t1d_ap.forkserver import ForkedProcess, ForkServer, ServerGone
-from t1d_ap.processes import _die_with_parent, child_environment, node_module
+from t1d_ap.forkserver import die_with_parent, ForkedProcess, ForkServer
+from t1d_ap.processes import child_environment, fork_node
 
 #: Interval of a poll of a condition without a spin of its own, s.
 POLL_S = 0.02
@@ -120,12 +120,8 @@ class Proc:
         if self.err_path is not None:
             self._files.append(open(self.err_path, 'wb'))
         popen: subprocess.Popen | ForkedProcess | None = None
-        module = node_module(self.argv)
-        if server is not None and module is not None and not stdin and not stderr_apart:
-            try:   # a node of ours, forked with its imports done (t1d_ap.forkserver)
-                popen = server.spawn(module, self.argv[3:], env, self.log_path)
-            except ServerGone:
-                pass
+        if not stdin and not stderr_apart:   # a node of ours, forked with its imports done
+            popen = fork_node(server, self.argv, env, self.log_path)
         if popen is None:
             # Its own session: a signal reaches its process group (the node and what it
             # started), not the test's; the parent-death signal ends it should the test die.
@@ -133,7 +129,7 @@ class Proc:
                 self.argv, env=env, stdout=self._files[0],
                 stderr=self._files[-1] if stderr_apart else subprocess.STDOUT,
                 stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, start_new_session=True,
-                preexec_fn=_die_with_parent)
+                preexec_fn=die_with_parent)
         self.popen = popen
 
     @property
