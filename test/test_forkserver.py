@@ -85,8 +85,13 @@ def test_exit_statuses_and_output_are_the_plain_processes(server, tmp_path):
 
 
 def test_a_module_not_preloaded_is_refused_and_the_server_serves_on(server, tmp_path):
+    """And lines that are not a request: refused with a reason, nothing forked."""
     with pytest.raises(forkserver.ServerGone, match="'virtual_patient.node' was not preloaded"):
         server.spawn('virtual_patient.node', ['--help'], dict(os.environ), tmp_path / 'vp.log')
+    server._popen.stdin.write(b'not json\n[1, 2]\n{"id": 99}\n')
+    server._popen.stdin.flush()
+    wait_until(lambda: 99 in server._answers, 10, 'the answer to request 99')
+    assert server._answers[99]['error'] == "bad request: missing ['argv', 'env', 'log', 'module']"
     assert server.spawn(MODULE, ['--help'], dict(os.environ),
                         tmp_path / 'hr.log').wait(timeout=30) == 0
 
