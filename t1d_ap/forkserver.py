@@ -154,15 +154,20 @@ def _run_child(request: dict, events_fd: int) -> None:
 class _Server:
     """The serving loop: fork on request, reap, report; stop the children on SIGTERM or EOF."""
 
-    def __init__(self, requests_fd: int, events_fd: int):
+    def __init__(self, requests_fd: int, events_fd: int, modules=NODE_MODULES):
         self.requests_fd = requests_fd
         self.events = os.fdopen(events_fd, 'w', buffering=1)
+        self.modules = frozenset(modules)
         self.children: set[int] = set()
         self.stopping = False
         self._buffer = b''
 
     def emit(self, **event) -> None:
-        self.events.write(json.dumps(event) + '\n')
+        """Report ``event`` to the client; a client that has gone means: stop (as on SIGTERM)."""
+        try:
+            self.events.write(json.dumps(event) + '\n')
+        except OSError:   # BrokenPipeError: the client died before its parent-death signal
+            self.stopping = True
 
     def _on_sigterm(self, _sig, _frame) -> None:
         self.stopping = True
@@ -181,7 +186,10 @@ class _Server:
 
     def _fork(self, request: dict) -> None:
         for stream in (sys.stdout, sys.stderr, self.events):
-            stream.flush()
+            try:   # nothing buffered may be written twice, by the child too
+                stream.flush()
+            except OSError:
+                self.stopping = True
         request['server_pid'] = os.getpid()
         pid = os.fork()
         if pid == 0:
@@ -200,7 +208,7 @@ class _Server:
         missing = sorted({'id', 'module', 'argv', 'env', 'log'} - set(request))
         if missing:
             self.emit(id=request.get('id'), error=f'bad request: missing {missing}')
-        elif request['module'] not in sys.modules:
+        elif request['module'] not in self.modules:
             self.emit(id=request['id'],
                       error=f"bad request: module {request['module']!r} was not preloaded")
         else:
@@ -260,7 +268,7 @@ def main(argv=None) -> int:
     # The events go on the original stdout; anything else printed goes to stderr.
     events_fd = os.dup(1)
     os.dup2(2, 1)
-    server = _Server(0, events_fd)
+    server = _Server(0, events_fd, modules)
     try:
         seconds = preload(modules)
     except Exception as exc:  # noqa: BLE001 (reported to the client, which falls back)

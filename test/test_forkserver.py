@@ -144,3 +144,15 @@ def _state(pid: int) -> str:
         return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
     except OSError:
         return 'gone'
+
+
+def test_a_server_whose_client_has_gone_stops_serving():
+    """Its events pipe closed (the client died before its parent-death signal came): stop."""
+    requests_r, requests_w = os.pipe()
+    events_r, events_w = os.pipe()
+    os.close(events_r)
+    server = forkserver._Server(requests_r, events_w)
+    server.emit(pid=1, status=0)
+    assert server.stopping
+    for fd in (requests_r, requests_w):
+        os.close(fd)
