@@ -393,7 +393,7 @@ class ForkServer:
             try:
                 self._popen.stdin.write(line.encode())
                 self._popen.stdin.flush()
-            except (BrokenPipeError, OSError) as exc:
+            except OSError as exc:   # BrokenPipeError: it has died
                 raise ServerGone(f'the fork server is not running ({exc})') from None
             deadline = time.monotonic() + FORK_ANSWER_S
             while request_id not in self._answers:
@@ -408,7 +408,7 @@ class ForkServer:
                              [sys.executable, '-m', module, *argv])
 
     def status(self, pid: int) -> int | None:
-        """Return ``pid``'s exit status, None while it runs (-SIGKILL if the server died)."""
+        """Return ``pid``'s exit status, None while it runs (-SIGTERM: gone with the server)."""
         with self._lock:
             if pid in self._statuses:
                 return self._statuses[pid]
