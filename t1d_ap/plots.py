@@ -65,7 +65,7 @@ def new_figure(nrows: int, ncols: int = 1,
     ``layout='fixed'``: the margins of :data:`FIXED_MARGINS`, for figures of stacked panels
     with a shared time axis (a trial, a population), whose labels fit them. 'constrained'
     computes the margins at every save from the drawn labels: figures with twin axes or
-    columns need it, at the cost of a second draw (about 0.5 s a figure here).
+    columns need it, at the cost of a second draw (0.16-0.27 s a figure here, BENCHMARKS.md).
     """
     fig = Figure(figsize=FIGSIZE_IN, dpi=DPI,
                  layout='constrained' if layout == 'constrained' else None)
