@@ -107,13 +107,13 @@ def _exit_code(exc: SystemExit) -> int:
     return 1
 
 
-def _run_child(request: dict, events_fd: int) -> None:
+def _run_child(request: dict, events_fd: int, server_pid: int) -> None:
     """In the forked child: become the node process of ``request`` and run it; never return."""
     code = 1
     try:
         os.setsid()
         die_with_parent()
-        if os.getppid() != request['server_pid']:   # it died before the line above
+        if os.getppid() != server_pid:   # it died before the line above
             return
         for sig in (signal.SIGTERM, signal.SIGCHLD, signal.SIGHUP):
             signal.signal(sig, signal.SIG_DFL)
@@ -190,10 +190,10 @@ class _Server:
                 stream.flush()
             except OSError:
                 self.stopping = True
-        request['server_pid'] = os.getpid()
+        server_pid = os.getpid()
         pid = os.fork()
         if pid == 0:
-            _run_child(request, self.events.fileno())
+            _run_child(request, self.events.fileno(), server_pid)
         self.children.add(pid)
         self.emit(id=request.get('id'), pid=pid)
 
@@ -324,7 +324,6 @@ class ForkServer:
         self._lock = threading.Condition()
         self._statuses: dict[int, int] = {}
         self._answers: dict[int, dict] = {}
-        self._ready: dict | None = None
         self._alive = True
         self._next_id = 0
         self._popen: subprocess.Popen | None = None
@@ -359,8 +358,8 @@ class ForkServer:
             except ValueError:
                 continue
             with self._lock:
-                if 'ready' in event:
-                    self._ready = event
+                if event.get('ready') is False:   # it failed to preload, and leaves
+                    self._alive = False
                 elif 'status' in event:
                     self._statuses[int(event['pid'])] = int(event['status'])
                 elif event.get('id') is not None:
@@ -378,7 +377,7 @@ class ForkServer:
     def alive(self) -> bool:
         """Tell whether the server runs (and has not said it failed to preload)."""
         with self._lock:
-            return self._alive and not (self._ready is not None and not self._ready['ready'])
+            return self._alive
 
     def spawn(self, module: str, argv: list, env: dict, log_path) -> ForkedProcess:
         """Fork ``python -m module *argv`` with ``env``, output to ``log_path``; return it."""

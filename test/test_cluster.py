@@ -20,6 +20,7 @@ from t1d_ap import cluster
 from t1d_ap.cli import main
 from t1d_ap.metrics import glucose_metrics
 from t1d_ap.simulate_cmd import scenario_from_args
+from t1d_ap.testing.processes import parent_pid
 from virtual_patient.params import patient_names
 from virtual_patient.simulator import simulate
 
@@ -69,10 +70,6 @@ def _wait(condition, timeout_s, what):
     raise AssertionError(f'timed out after {timeout_s} s waiting for {what}')
 
 
-def _parent(pid: int) -> int:
-    return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
-
-
 def _worker_running(params_file: Path, workers) -> int | None:
     """Return the worker process a node with ``params_file`` runs under, or None.
 
@@ -85,7 +82,7 @@ def _worker_running(params_file: Path, workers) -> int | None:
                 continue
             pid = int(proc.name)
             while pid > 1 and pid not in workers:
-                pid = _parent(pid)
+                pid = parent_pid(pid)
         except (OSError, ValueError, IndexError):
             continue
         if pid in workers:

@@ -15,7 +15,7 @@ import pytest
 
 from t1d_ap import forkserver
 from t1d_ap.processes import DomainReservation
-from t1d_ap.testing.processes import wait_until
+from t1d_ap.testing.processes import parent_pid, wait_until
 
 pytestmark = [pytest.mark.ros]
 
@@ -39,10 +39,6 @@ def _wait_titled(pid: int) -> None:
                'the node to take its title')
 
 
-def _parent(pid: int) -> int:
-    return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
-
-
 def test_a_forked_node_runs_named_in_its_session_with_its_environment(server, tmp_path):
     """ps shows ``python -m MODULE ARGS``; own session; the request's environment; SIGINT: 0."""
     with DomainReservation() as domain:
@@ -53,7 +49,7 @@ def test_a_forked_node_runs_named_in_its_session_with_its_environment(server, tm
         assert node.poll() is None
         _wait_titled(node.pid)
         assert _cmdline(node.pid) == ' '.join([sys.executable, '-m', MODULE, *args])
-        assert _parent(node.pid) == server._popen.pid
+        assert parent_pid(node.pid) == server._popen.pid
         assert os.getpgid(node.pid) == node.pid and os.getsid(node.pid) == node.pid
         # rcl writes its log file where the request's ROS_LOG_DIR says: its environment.
         wait_until(lambda: list((tmp_path / 'ros_logs').glob('*.log')), 30, 'a ROS log file')

@@ -199,6 +199,11 @@ class Proc:
             file.close()
 
 
+def parent_pid(pid: int) -> int:
+    """Return the parent of process ``pid`` (``/proc/PID/stat``; OSError once it has gone)."""
+    return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
+
+
 def _read(path) -> str:
     try:
         return path.read_text(errors='replace')
