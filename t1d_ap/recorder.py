@@ -65,8 +65,10 @@ DEFAULT_TOPICS = list(TOPICS)
 #: Topics subscribed best effort, so that both reliable and best-effort publishers match
 #: (heart-rate bridges may be either; rclpy's own /clock subscription is best effort too).
 DEFAULT_BEST_EFFORT = ['/clock', 'heart_rate']
-#: Reader queue depth (messages): deep enough for lockstep bursts while the writer works.
-DEPTH = 1000
+#: Reader queue depth (messages): deep enough for lockstep bursts while the writer works, and
+#: as deep as our writers' histories: once a stalled recorder runs again, everything its
+#: writers kept arrives at once (1000 lost 18 of /exercise/state after a 3-s stall).
+DEPTH = RELIABLE.depth
 #: Quiet spell (s) that ends the drain of the queues at close.
 QUIET_S = 0.05
 #: Pause (s) between two takes of the queues when they were empty; DEPTH / POLL_S bounds the

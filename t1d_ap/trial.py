@@ -436,18 +436,34 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
     if recorder.returncode not in (0, None):
         raise TrialFailed(f'{patient}: recorder exited with {recorder.returncode} while '
                           f'closing the bag:\n{recorder.tail()}')
-    check_bag_complete(bag_path, scenario.duration_min)
+    check_bag_complete(bag_path, scenario.duration_min, inputs_taken(progress))
     name = shlex.join(argv) if argv is not None else 'ap_controller'
     return TrialRun(patient, out_dir, bag_path, domain.domain_id, time.monotonic() - started,
                     name, tuple(skipped))
 
 
-def check_bag_complete(bag_path: Path, minutes: int) -> None:
-    """Raise TrialFailed unless the bag holds each of :data:`PER_MINUTE_TOPICS` for every minute.
+def inputs_taken(progress: Path) -> dict:
+    """Return the messages the patient took per input topic, from its ``.done`` file, or {}.
 
-    Metrics computed from a bag that lost messages on their way to the recorder would be wrong
-    without a word: a recorder stalled for 0.5 s once cost a day's bag 35 minutes of /bg, and
-    its time in range read 93.4 % instead of 90.5 %.
+    {} when the patient did not finish (it writes the file last) or wrote no counts.
+    """
+    try:
+        lines = progress.with_name(progress.name + '.done').read_text().splitlines()
+        taken = json.loads(lines[1])['received']
+    except (OSError, IndexError, KeyError, TypeError, ValueError):
+        return {}
+    return {str(topic): int(n) for topic, n in taken.items()} if isinstance(taken, dict) else {}
+
+
+def check_bag_complete(bag_path: Path, minutes: int, inputs: dict | None = None) -> None:
+    """Raise TrialFailed unless the bag holds every message the patient published and took.
+
+    That is each of :data:`PER_MINUTE_TOPICS` for every minute, and on each recorded topic of
+    ``inputs`` ({topic: messages the patient took}, :func:`inputs_taken`) at least as many as
+    the patient took. Metrics computed from a bag that lost messages on their way to the
+    recorder would be wrong without a word: a recorder stalled for 0.5 s once cost a day's bag
+    35 minutes of /bg, and its time in range read 93.4 % instead of 90.5 %; one stalled for
+    2.5 s lost 210 of the controller's 292 basal commands while every /bg arrived.
     """
     from t1d_ap.bag import BagError, inspect_bag
     try:
@@ -465,6 +481,14 @@ def check_bag_complete(bag_path: Path, minutes: int) -> None:
         raise TrialFailed(f'{bag_path}: the patient published {minutes + 1} messages of each '
                           f'per-minute topic, the bag holds {", ".join(short)}: the recorder '
                           'lost messages, and metrics from this bag would be wrong')
+    recorded = recorded_topics()
+    fewer = [f'{topic} {counts.get(topic, 0)} of {n}'
+             for topic, n in sorted((inputs or {}).items())
+             if topic in recorded and counts.get(topic, 0) < n]
+    if fewer:
+        raise TrialFailed(f'{bag_path}: the bag holds fewer messages than the patient took on '
+                          f'{", ".join(fewer)}: the recorder lost messages, and the bag would '
+                          'not show what the controller did')
 
 
 def _reserve_domain(preferred, attempts):

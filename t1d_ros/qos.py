@@ -8,9 +8,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 #: Commands and physiological signals between our nodes: reliable, deep enough for bursts.
 #: On a writer the depth is also the window of repair: a sample a reader has not acknowledged
 #: is gone once ``depth`` newer ones are published, and a lockstep trial publishes about 300
-#: a second on each per-minute topic. 1000 lets a reader stalled for 3 s catch up (100 lost
-#: 35 samples of each per-minute topic to a recorder stopped for 0.5 s).
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+#: a second on each per-minute topic. 5000 lets a reader stalled for about 15 s catch up (100
+#: lost 35 samples of each per-minute topic to a recorder stopped for 0.5 s; 1000, 7 of
+#: /exercise/state to one stopped for 2.5 s). No cost measured on a lockstep day (x0.97 wall,
+#: x1.00 CPU against 1000, BENCHMARKS.md).
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 #: Command inputs: a deep queue, so a burst of commands is served, not overwritten.

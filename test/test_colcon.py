@@ -19,6 +19,21 @@ def _tracked_files():
     return out.stdout.split() if out.returncode == 0 else []
 
 
+def _share_numba_cache(prefix: Path) -> None:
+    """Give the installed model the kernels ``make setup`` compiled for this tree.
+
+    numba keeps them in ``__pycache__`` beside the source and takes them for a file of the same
+    modification time and size, which the copies above and the install keep. Without them the
+    node compiles the kernels first (15 s idle, 40 s in a loaded test run), which says nothing
+    about the layout; with none compiled here yet it still does.
+    """
+    cache = ROOT / 'virtual_patient' / '__pycache__'
+    installed, = prefix.glob('lib/python3*/site-packages/virtual_patient')
+    (installed / '__pycache__').mkdir(exist_ok=True)
+    for path in cache.glob('*.nb[ic]'):
+        shutil.copy2(path, installed / '__pycache__' / path.name)
+
+
 @pytest.mark.skipif(shutil.which('colcon', path=str(VENV / 'bin')) is None,
                     reason='colcon is not installed in this venv')
 def test_colcon_build_and_ros2_run_layout(tmp_path, ros_domain):
@@ -37,6 +52,7 @@ def test_colcon_build_and_ros2_run_layout(tmp_path, ros_domain):
     build = subprocess.run(['colcon', 'build', '--base-paths', 'src'], cwd=ws, env=env,
                            capture_output=True, text=True, timeout=300)
     assert build.returncode == 0, build.stdout + build.stderr
+    _share_numba_cache(ws / 'install' / 't1d_exercise_ap')
     lib = ws / 'install' / 't1d_exercise_ap' / 'lib' / 't1d_exercise_ap'
     assert {'virtual_patient', 'hr_publisher', 'ap_controller', 'recorder'} <= {
         p.name for p in lib.iterdir()}

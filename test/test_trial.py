@@ -189,11 +189,11 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
         assert 'Traceback' not in log.read_text(), log.name
 
 
-#: Ten hours in closed loop with a meal and an exercise bout: every kind of message a trial sends.
-_TEN_HOURS = """version: 1
-name: ten_hours
+#: A day in closed loop with a meal and an exercise bout: every kind of message a trial sends.
+_A_DAY = """version: 1
+name: a_day
 patients: adult#001
-duration_min: 600
+duration_min: 1440
 seed: 3
 meals:
   - {t_min: 60, grams: 50}
@@ -207,50 +207,54 @@ controller:
 """
 
 
-def test_a_recorder_stalled_late_in_the_trial_loses_no_message(tmp_path):
-    """The recorder stopped (SIGSTOP) from minute 300 to 520 of 600 (at most 0.6 s): every
-    message is in the bag.
+def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
+    """The recorder stopped (SIGSTOP) for 3 s from minute 20 of a day: every message is in
+    the bag, the controller's included.
 
-    Its shared-memory port overflows meanwhile, and what was dropped there comes back only
-    through a writer's heartbeat and only while the writer still holds it. Before the
-    project's 20-ms heartbeat and 1000-deep writer histories, a 0.3-s stall at minute 1328 of
-    a day lost the last 5 samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left
-    before Fast DDS's 3-s heartbeat came), and one of 0.5 s lost 35 of each per-minute topic
-    (their writers kept only 100). On that code this test failed in both of two runs (555 and
-    565 of 601 /clock messages): the stall outlasts what the recorder's port and a 100-deep
-    writer hold together.
+    Meanwhile its shared-memory port overflows, and what was dropped there comes back only
+    through a writer's heartbeat and only while the writer still holds it. History:
+    - Fast DDS's 3-s heartbeat: a 0.3-s stall at minute 1328 of a day lost the last 5
+      samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left before it came);
+      the project's profile heartbeats every 20 ms.
+    - Histories 100 deep: a 0.5-s stall lost 35 of each per-minute topic. 1000 deep (writers
+      and the recorder's readers): this stall lost 18 of /exercise/state in one of three
+      runs, a 2.5-s one at minute 300 lost 210 of the controller's 292 basal commands in two
+      of three (every /bg arrived; one of those trials passed, as only the per-minute topics
+      were checked). Now 5000, and Fast DDS gives up a shared-memory port after 30 s without
+      a reader taking from it instead of 1 s: none lost in 11 runs of 2.5-5 s stalls.
     """
-    scenario = tmp_path / 'ten_hours.yaml'
-    scenario.write_text(_TEN_HOURS)
+    scenario = tmp_path / 'a_day.yaml'
+    scenario.write_text(_A_DAY)
     out = tmp_path / 'out'
     proc = subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial', str(scenario),
                              '--out', str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     progress = out / 'adult001' / 'progress'
     try:
-        wait_until(lambda: _sim_minute(progress) >= 300, 120, 'sim minute 300')
+        wait_until(lambda: _sim_minute(progress) >= 20, 120, 'sim minute 20')
         recorder, = (pid for pid in _our_node_processes(out)
                      if 't1d_ap.recorder' in Path(f'/proc/{pid}/cmdline').read_text())
         os.kill(int(recorder), signal.SIGSTOP)
         try:
-            # The patient's minutes advance meanwhile: lockstep does not wait for the recorder.
-            # At most 0.6 s: a process stopped for longer may lose its shared-memory port to Fast
-            # DDS's 1-s health check, and with it every later message (seen once on a loaded
-            # run: 263 minutes lost; the trial then fails saying so, check_bag_complete).
-            poll_until(lambda: _sim_minute(progress) >= 520, 0.6)
+            stopped_at = _sim_minute(progress)
+            # The stall's length is the stimulus: lockstep does not wait for the recorder,
+            # so the minutes advance meanwhile (the guard keeps the end out of the stall).
+            poll_until(lambda: _sim_minute(progress) >= 1400, 3.0)
+            resumed_at = _sim_minute(progress)
         finally:
             os.kill(int(recorder), signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         proc.kill()
-    assert proc.returncode == 0, stderr.decode()
+    assert proc.returncode == 0, (stdout + stderr).decode()
+    assert resumed_at - stopped_at > 100, (stopped_at, resumed_at)
     counts = message_counts(out / 'adult001' / 'bag')
     for topic in ('/clock', '/bg', '/heart_rate', '/exercise/state'):
-        assert counts[topic] == 601, topic
-    assert counts['/pump/delivered'] == 600
-    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == 121
+        assert counts[topic] == 1441, topic
+    assert counts['/pump/delivered'] == 1440
+    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == 289
     # One basal answer per CGM sample and one per meal announcement.
-    assert counts['/insulin/basal_rate'] == 121 + counts['/meal/announcement'] > 121
+    assert counts['/insulin/basal_rate'] == 289 + counts['/meal/announcement'] > 289
     assert 'not acknowledged' not in (out / 'adult001' / 'logs' / 'virtual_patient.log'
                                       ).read_text()
 

@@ -154,3 +154,27 @@ def test_a_bag_short_of_a_per_minute_message_fails_the_trial_naming_the_topic(tm
     (short / 'metadata.yaml').write_text('')
     with pytest.raises(TrialFailed, match='no readable metadata.yaml'):
         check_bag_complete(short, 30)
+
+
+def test_a_bag_short_of_what_the_patient_took_fails_the_trial_naming_the_topic(tmp_path):
+    """Every /bg can arrive while the controller's commands are lost on the way to the recorder
+    (a recorder stalled for 2.5 s once kept 82 of 292 basal commands): the patient's count of
+    what it took is the reference, read from its ``.done`` file."""
+    from t1d_ap.trial import check_bag_complete, inputs_taken
+    progress = tmp_path / 'progress'
+    assert inputs_taken(progress) == {}   # the patient did not finish: nothing to compare
+    progress.with_name('progress.done').write_text('30\n')
+    assert inputs_taken(progress) == {}   # a patient of an older version wrote the minute only
+    progress.with_name('progress.done').write_text(
+        '30\n{"received": {"/insulin/basal_rate": 7, "/insulin/bolus": 1, "/not_recorded": 9}}\n')
+    taken = inputs_taken(progress)
+    assert taken == {'/insulin/basal_rate': 7, '/insulin/bolus': 1, '/not_recorded': 9}
+    per_minute = {'/bg': 31, '/exercise/state': 31}
+    # More in the bag than the patient took is fine (the recorder heard what came after its end).
+    check_bag_complete(_bag_of(tmp_path / 'whole', {
+        **per_minute, '/insulin/basal_rate': 8, '/insulin/bolus': 1}), 30, taken)
+    short = _bag_of(tmp_path / 'short', {**per_minute, '/insulin/basal_rate': 6})
+    with pytest.raises(TrialFailed, match=r'fewer messages than the patient took on '
+                                          r'/insulin/basal_rate 6 of 7, /insulin/bolus 0 of 1: '
+                                          'the recorder lost messages'):
+        check_bag_complete(short, 30, taken)

@@ -14,6 +14,7 @@ order of sim time as from hr_publisher, and no minute waits for a round trip.
 
 from __future__ import annotations
 
+from collections import Counter
 import json
 import os
 import time
@@ -148,6 +149,8 @@ class VirtualPatient(Node):
         quiet_subscription(self, Bool, 'recorder/ready', self._on_recorder_ready, LATCHED)
         self._hr_seen = 0
         self._callbacks = 0
+        #: Messages taken per input topic (relative name), for the supervisor's bag check.
+        self._received: Counter = Counter()
         self._answers = 0
         self._reported: dict = {}
         self._pending: dict = {}
@@ -184,7 +187,7 @@ class VirtualPatient(Node):
         self._hr_ahead = list(msg.data)
 
     def _on_hr(self, msg):
-        self._callbacks += 1
+        self._took('heart_rate')
         self._take_hr(msg.data)
 
     def _take_hr(self, value):
@@ -201,23 +204,27 @@ class VirtualPatient(Node):
                     self.get_logger().info(f'HR_b estimated from heart_rate: {estimate:.1f} bpm')
 
     def _on_basal(self, msg):
-        self._callbacks += 1
+        self._took('insulin/basal_rate')
         self._answers += 1
         self._report_decision('basal', self.session.command_basal(msg.data))
 
     def _on_bolus(self, msg):
-        self._callbacks += 1
+        self._took('insulin/bolus')
         self._report_decision('bolus', self.session.command_bolus(msg.data))
 
     def _on_glucagon(self, msg):
-        self._callbacks += 1
+        self._took('glucagon/bolus')
         if not self.session.add_glucagon(msg.data):
             self._warn('glucagon', f'refused glucagon {msg.data!r} ug (0-1000 ug accepted)')
 
     def _on_carbs(self, msg):
-        self._callbacks += 1
+        self._took('carbs')
         if not self.session.add_carbs(msg.data):
             self._warn('carbs', f'refused carbs {msg.data!r} g (0-300 g accepted)')
+
+    def _took(self, topic):
+        self._callbacks += 1
+        self._received[topic] += 1
 
     def _report_decision(self, kind, decision):
         if decision.outcome != 'accepted':
@@ -448,11 +455,15 @@ class VirtualPatient(Node):
         """Say the run is complete (``<progress_file>.done``): nothing more will be published.
 
         A supervisor can stop the other nodes while this process's DDS teardown still runs.
+        The first line is the last minute; the second, JSON, counts the messages taken on each
+        input topic, which a recorder of the same topics must hold too (the supervisor checks).
         """
         if self.progress_file:
             try:
+                received = {self.resolve_topic_name(topic): n
+                            for topic, n in sorted(self._received.items())}
                 with open(f'{self.progress_file}.done', 'w') as f:
-                    f.write(f'{self.session.minute}\n')
+                    f.write(f'{self.session.minute}\n{json.dumps({"received": received})}\n')
             except OSError as exc:   # the supervisor then waits for the exit, as before
                 self.get_logger().warning(f'cannot write {self.progress_file}.done: '
                                           f'{exc.strerror}')
