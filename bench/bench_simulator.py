@@ -4,12 +4,13 @@ Scenario: 24 h, meals 50 g at 07:00, 70 g at 12:00, 60 g at 18:00 (1-min meals, 
 at the meal minute), one exercise bout of 45 min at +50 bpm from 16:00 (absent for simglucose,
 which has no exercise model). Prints medians over repeats and ratios measured in the same run.
 
-Each size runs today's kernel (``simulate_batch``, RK4 with ``DEFAULT_SUBSTEPS`` sub-steps,
-patients side by side in SIMD blocks), the first round of issue 13 (``r1``: the scalar in-place
-RK4-2 step, ``virtual_patient/model.py`` of ``--r1-rev`` taken from git and run through the
-same ``simulate``) and the baseline kept from before issue 13 (``simulate_batch_v1``, RK4 with 4
-sub-steps, the Python side built per patient), alternating call by call so that all see the
-same load; ``--kernel`` times one of them alone.
+Each size runs today's kernel through ``simulate`` keeping glucose only (``current``:
+``full_states=False``, RK4 with ``DEFAULT_SUBSTEPS`` sub-steps, patients side by side in SIMD
+blocks), the same keeping every state (``full``), the code this round started from (``base``:
+``virtual_patient/model.py`` and ``simulator.py`` of ``--base-rev`` taken from git, the old
+``simulate`` with the old kernel) and the baseline kept from before issue 13
+(``simulate_batch_v1``, RK4 with 4 sub-steps, the Python side built per patient), alternating
+call by call so that all see the same load; ``--kernel`` times one of them alone.
 
 Usage::
 
@@ -20,7 +21,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.util
 import json
 import os
@@ -37,11 +37,11 @@ from virtual_patient import model, simulator
 from virtual_patient.params import get_patient, patient_names
 from virtual_patient.simulator import Scenario, simulate
 
-KERNELS = ('current', 'r1', 'v1')
-#: The commit whose model.py has the first-round kernel of issue 13 (the scalar RK4-2 step).
-R1_REV = '0f2dbba2543d33dd3a8d3a65c404680309dc23eb'
+KERNELS = ('current', 'full', 'base', 'v1')
+#: The commit this round (issue 13, round 4) started from: round 2's kernel, all states kept.
+BASE_REV = 'c9f0627'
 ROOT = Path(__file__).resolve().parents[1]
-_r1 = {}
+_base = {}
 
 MEALS = ((420, 50.0), (720, 70.0), (1080, 60.0))
 
@@ -68,44 +68,44 @@ def simulate_v1(names, scenario: Scenario) -> np.ndarray:
     return model.plasma_glucose_mgdl(states, params[:, None, :])
 
 
-def load_r1(rev: str = R1_REV):
-    """Return model.py of git revision ``rev`` as a module (kept in /tmp so numba caches it)."""
-    if rev not in _r1:
-        text = subprocess.run(['git', 'show', f'{rev}:virtual_patient/model.py'], cwd=ROOT,
-                              check=True, capture_output=True, text=True).stdout
+def load_base(rev: str = BASE_REV):
+    """Return ``simulate`` of git revision ``rev``: its simulator.py running its model.py.
+
+    Both are written to /tmp under names of their own (so numba caches the old kernels there)
+    and the old simulator's ``virtual_patient.model`` import is pointed at the old model.
+    """
+    if rev not in _base:
         folder = Path(os.environ.get('TMPDIR', '/tmp')) / 't1d_bench_kernels'
         folder.mkdir(exist_ok=True)
-        path = folder / f'model_{rev[:12]}.py'
-        if not path.exists() or path.read_text() != text:
-            path.write_text(text)
-        spec = importlib.util.spec_from_file_location(f'model_{rev[:12]}', path)
-        module = importlib.util.module_from_spec(spec)
-        # Registered before it runs, so numba's disk cache can find it again (else it records
-        # the functions of an unnamed module and fails to load them in the next run).
-        sys.modules[spec.name] = module
-        spec.loader.exec_module(module)
-        _r1[rev] = module
-    return _r1[rev]
-
-
-@contextlib.contextmanager
-def _kernel_of(module):
-    """Run ``simulate`` with another model module's ``simulate_batch``."""
-    kept = simulator.simulate_batch
-    simulator.simulate_batch = module.simulate_batch
-    try:
-        yield
-    finally:
-        simulator.simulate_batch = kept
+        tag = subprocess.run(['git', 'rev-parse', '--short=12', rev], cwd=ROOT, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        modules = {}
+        for name in ('model', 'simulator'):
+            text = subprocess.run(['git', 'show', f'{rev}:virtual_patient/{name}.py'], cwd=ROOT,
+                                  check=True, capture_output=True, text=True).stdout
+            text = text.replace('from virtual_patient.model import',
+                                f'from model_{tag} import')
+            path = folder / f'{name}_{tag}.py'
+            if not path.exists() or path.read_text() != text:
+                path.write_text(text)
+            spec = importlib.util.spec_from_file_location(f'{name}_{tag}', path)
+            module = importlib.util.module_from_spec(spec)
+            # Registered before it runs, so numba's disk cache can find it again (else it
+            # records the functions of an unnamed module and fails to load them next run).
+            sys.modules[spec.name] = module
+            spec.loader.exec_module(module)
+            modules[name] = module
+        _base[rev] = modules['simulator'].simulate
+    return _base[rev]
 
 
 def _call(kernel: str, names, scenario: Scenario):
     if kernel == 'v1':
         return simulate_v1(names, scenario)
-    if kernel == 'r1':
-        with _kernel_of(load_r1()):
-            return simulate(names, scenario, sensor_noise=False).bg_mgdl
-    return simulate(names, scenario, sensor_noise=False).bg_mgdl
+    if kernel == 'base':
+        return _base['base'](names, scenario, sensor_noise=False).bg_mgdl
+    return simulate(names, scenario, sensor_noise=False,
+                    full_states=kernel == 'full').bg_mgdl
 
 
 def time_ours(n_patients: int, repeat: int, kernels=KERNELS) -> dict:
@@ -159,12 +159,14 @@ def main(argv=None) -> int:
     p.add_argument('--repeat', type=int, default=7)
     p.add_argument('--sizes', default='1,10,100,1000',
                    help='comma-separated batch sizes (default 1,10,100,1000)')
-    p.add_argument('--kernel', choices=KERNELS + ('all',), default='all',
-                   help='time one kernel, or all of them alternating (default)')
-    p.add_argument('--r1-rev', default=R1_REV,
-                   help='git revision whose model.py is the r1 kernel (default: issue 13, '
-                        'round 1)')
+    p.add_argument('--kernel', default='all',
+                   help=f'comma-separated kernels of {",".join(KERNELS)} to time alternating '
+                        '(default all; the first is the one the others are compared with)')
+    p.add_argument('--base-rev', default=BASE_REV,
+                   help='git revision whose simulator.py and model.py are the base kernel '
+                        f'(default {BASE_REV}, this round\'s start)')
     args = p.parse_args(argv)
+    load0 = os.getloadavg()
     try:
         sizes = [int(v) for v in args.sizes.split(',')]
         if not sizes or min(sizes) < 1 or args.repeat < 1:
@@ -173,20 +175,24 @@ def main(argv=None) -> int:
         print(f'bench_simulator: --sizes must be whole numbers >= 1 and --repeat >= 1, got '
               f'{args.sizes!r} / {args.repeat}', file=sys.stderr)
         return 2
-    kernels = KERNELS if args.kernel == 'all' else (args.kernel,)
-    if 'r1' in kernels:
+    kernels = KERNELS if args.kernel == 'all' else tuple(args.kernel.split(','))
+    if not set(kernels) <= set(KERNELS):
+        print(f'bench_simulator: --kernel takes {",".join(KERNELS)} or all, got '
+              f'{args.kernel!r}', file=sys.stderr)
+        return 2
+    if 'base' in kernels:
         try:
-            load_r1(args.r1_rev)
-            _r1[R1_REV] = _r1[args.r1_rev]
+            _base['base'] = load_base(args.base_rev)
         except (OSError, subprocess.CalledProcessError) as exc:
-            print(f'bench_simulator: cannot read the r1 kernel from git ({args.r1_rev}): '
+            print(f'bench_simulator: cannot read the base kernel from git ({args.base_rev}): '
                   f'{exc}; timing without it', file=sys.stderr)
-            kernels = tuple(k for k in kernels if k != 'r1')
+            kernels = tuple(k for k in kernels if k != 'base')
     rows = [time_ours(n, args.repeat if n < 1000 else min(args.repeat, 3), kernels)
             for n in sizes]
     print(f'batch simulator, 24 h, 3 meals + 1 exercise bout (median of repeats); current: '
-          f'RK4-{model.DEFAULT_SUBSTEPS} in blocks of {model.LANES}, r1: scalar RK4-2, '
-          f'v1: RK4-4; load average {os.getloadavg()[0]:.1f} at the end')
+          f'RK4-{model.DEFAULT_SUBSTEPS} in blocks of {model.LANES}, glucose kept; full: the '
+          f'same, every state kept; base: {args.base_rev}; v1: RK4-4; load average '
+          f'{load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end')
     print(f'{"patients":>9} {"kernel":>8} {"call s":>9} {"ms / patient-day":>17} '
           f'{"patient-days/s":>15} {"cpu s":>8} {"max |dBG|":>10}')
     for r in rows:

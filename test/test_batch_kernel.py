@@ -3,12 +3,13 @@
 Reference: RK4 with 4 sub-steps a minute, the integration before issue 13. The kept baseline
 ``advance_v1`` is compared with today's step at 4 sub-steps (the same equations, reorganised in
 SIMD blocks, tanh by arithmetic); then today's default (``DEFAULT_SUBSTEPS``) is held to
-<= 0.1 mg/dL of 4 sub-steps on the validation scenarios, and 16 sub-steps give the error
-estimate of both against a finer solve. The blocks: patients of both exercise models mixed in
-one batch, in a number that does not fill the last block, each get what stepping them alone
-through the session's :func:`advance` gives.
+<= 0.1 mg/dL of the v1 kernel at 4 sub-steps and of today's step at 4 on the validation
+scenarios, and 16 sub-steps give the error estimate of both against a finer solve. The
+blocks: patients of both exercise models mixed in one batch, in a number that does not fill
+the last block, each get what stepping them alone through the session's :func:`advance` gives.
 """
 
+import io
 import json
 import math
 from pathlib import Path
@@ -18,11 +19,11 @@ import pytest
 
 from t1d_common.records import Bout, Dose, Meal
 from virtual_patient.model import (
-    advance, advance_v1, DEFAULT_SUBSTEPS, fast_tanh, initial_state, LANES, parameter_matrix,
-    plasma_glucose_mgdl, simulate_batch)
+    _CLAMPED, advance, advance_v1, DEFAULT_SUBSTEPS, fast_tanh, initial_state, LANES,
+    parameter_matrix, plasma_glucose_mgdl, S, simulate_batch, simulate_batch_v1)
 from virtual_patient.params import get_patient, patient_names
 from virtual_patient.sensor import CGM, SensorParams
-from virtual_patient.simulator import build_inputs, Scenario, simulate
+from virtual_patient.simulator import build_inputs, model_name, Scenario, simulate
 
 REFERENCE = Path(__file__).parent / 'data' / 'simglucose_reference'
 ALL = patient_names('all')
@@ -105,6 +106,30 @@ def test_mixed_models_in_partial_blocks_equal_each_patient_stepped_alone():
         states, params[:, None, :])) > 10  # exercise and glucose moved in these 200 minutes
 
 
+def test_glucose_only_run_and_shared_inputs_give_the_full_run_s_glucose():
+    """``full_states=False`` (the kernel records Gp and Gs, inputs read through a row index)."""
+    scenario = Scenario(exercise_model='bench', **MIXED)
+    names = [ALL[i % 7] for i in range(LANES + 5)]
+    full = simulate(names, scenario, sensor_noise=False)
+    lean = simulate(names, scenario, sensor_noise=False, full_states=False)
+    assert lean.states.shape == full.states.shape[:2] + (0,)
+    assert full.states.shape[2] == len(S)
+    for attr in ('bg_mgdl', 'cgm_mgdl', 'hr_bpm', 'insulin_u_per_h', 'km0_saturated_min'):
+        np.testing.assert_array_equal(getattr(lean, attr), getattr(full, attr), err_msg=attr)
+    with pytest.raises(ValueError, match='full_states'):
+        lean.write_csv(io.StringIO())
+    patient = get_patient(names[0])
+    inputs = build_inputs(patient, scenario)[0][None, :-1]
+    x0 = np.stack([initial_state(patient)] * 3)
+    params = parameter_matrix([patient] * 3)
+    shared, _ = simulate_batch(x0, params, np.ascontiguousarray(inputs), DEFAULT_SUBSTEPS,
+                               record=(S.GS, S.GP), input_rows=np.zeros(3, int))
+    np.testing.assert_array_equal(shared[:, :, 1], full.states[[0] * 3, :, S.GP])
+    np.testing.assert_array_equal(shared[:, :, 0], full.states[[0] * 3, :, S.GS])
+    with pytest.raises(ValueError, match='input_rows'):
+        simulate_batch(x0, params, np.ascontiguousarray(inputs), 1, input_rows=np.ones(3, int))
+
+
 @pytest.mark.parametrize('model', ['bench', 'paper'])
 @pytest.mark.parametrize('case', CASES, ids=lambda c: c[0])
 def test_default_substeps_stay_within_0p1_mgdl_of_4(case, model):
@@ -119,6 +144,44 @@ def test_default_substeps_stay_within_0p1_mgdl_of_4(case, model):
     # Error estimate: 16 sub-steps stand in for the exact solution.
     assert np.max(np.abs(bg[DEFAULT_SUBSTEPS] - bg[16])) <= 0.1
     assert np.max(np.abs(bg[4] - bg[16])) <= 0.05
+
+
+def _v1_bg(names, scenario, n_sub):
+    """Return plasma glucose (n, M + 1) mg/dL of the kept v1 kernel (before issue 13)."""
+    patients = [get_patient(n) for n in names]
+    inputs = np.stack([build_inputs(p, scenario)[0] for p in patients])
+    params = parameter_matrix(patients, model_name(scenario))
+    states, _ = simulate_batch_v1(np.stack([initial_state(p) for p in patients]), params,
+                                  np.ascontiguousarray(inputs[:, :-1]), n_sub)
+    return plasma_glucose_mgdl(states, params[:, None, :])
+
+
+@pytest.mark.parametrize('model', ['bench', 'paper'])
+@pytest.mark.parametrize('case', CASES, ids=lambda c: c[0])
+def test_default_substeps_stay_within_0p1_mgdl_of_the_v1_rk4_4_integration(case, model):
+    """Max |BG(today, DEFAULT_SUBSTEPS) - BG(v1 kernel, RK4-4)| <= 0.1 mg/dL: issue 13's bound."""
+    _, names, kwargs = case
+    scenario = Scenario(exercise_model=model, **kwargs)
+    reference = _v1_bg(names, scenario, 4)
+    ours = simulate(names, scenario, sensor_noise=False).bg_mgdl
+    assert np.ptp(reference) > 10  # glucose moves: agreement is not trivial
+    assert np.max(np.abs(ours - reference)) <= 0.1
+
+
+def test_empty_compartments_stay_at_zero_instead_of_a_step_size_floor():
+    """Children on adult boluses reach 0 mg/dL: the step keeps them at 0, not below.
+
+    Without the clamp at the end of a sub-step (the v1 kernel), one sub-step a minute leaves
+    plasma glucose at a floor of about -0.16 mg/dL; four, about -0.04.
+    """
+    names = ['child#003', 'child#006', 'child#004']
+    scenario = Scenario(exercise_model='paper', **DAY)
+    assert np.min(_v1_bg(names, scenario, 1)) < -0.1  # the floor this test guards against
+    result = simulate(names, scenario, sensor_noise=False)
+    assert np.mean(result.bg_mgdl < 1.0) > 0.05  # they do reach 0, for over an hour each
+    assert np.min(result.states[:, :, list(_CLAMPED)]) >= 0.0
+    assert np.min(result.bg_mgdl) == 0.0
+    assert np.all(result.states[:, :, S.GP] >= 0.0)
 
 
 def test_repeated_patients_are_simulated_once_each_and_placed_in_order():

@@ -20,10 +20,12 @@ Numerics: the exercise states h, theta/s, w have exact solutions under a constan
 (:func:`virtual_patient.exercise.exercise_decayed`,
 :func:`~virtual_patient.exercise.bench_exercise_decayed`),
 used at every Runge-Kutta stage; the other states are integrated with classical RK4 with
-``n_sub`` sub-steps per interval (default 2, 0.5 min at a 1-min interval; the fastest rate in
-the population is about 1.2 1/min). Two sub-steps stay within 0.06 mg/dL of four (the step
-before issue 13) on the validation scenarios, whose own distance from 16 sub-steps is about
-0.03 mg/dL (``test/test_batch_kernel.py``).
+``n_sub`` sub-steps per interval (default 1 since issue 13, round 4: one 1-min step; the
+fastest rate in the population is about 1.2 1/min), and the compartments that cannot be
+negative are clamped at 0 after each sub-step (:data:`_CLAMPED`; the derivative's cut alone
+left plasma glucose at a step-size-dependent floor below 0, -0.16 mg/dL at one sub-step). One
+sub-step stays within 0.06 mg/dL of the v1 kernel's four (the integration before issue 13) on
+the validation scenarios (``test/test_batch_kernel.py``).
 
 Layout (issue 13, round 2): patients are integrated :data:`LANES` at a time in a block, one
 flat array whose rows are a state, parameter or input across the block's patients (structure
@@ -58,7 +60,7 @@ from virtual_patient.glucagon import (
 from virtual_patient.params import (
     initial_state_table, model_parameters, N_PARAMS, N_TABLE_STATES, P, Patient, PMOL_PER_U)
 
-DEFAULT_SUBSTEPS = 2
+DEFAULT_SUBSTEPS = 1
 # The glucagon and exercise modules are plain Python (scalar arithmetic), so that a process that
 # does not step the model (the controller, the orchestrator) never imports numba (about 0.8 s);
 # compile them into the right-hand side
@@ -130,6 +132,10 @@ _NONNEGATIVE = (int(S.GP), int(S.GT), int(S.IP), int(S.IL), int(S.ISC1), int(S.I
                 int(S.QDEX1), int(S.QDEX2))
 _BENCH_ONLY = tuple(range(int(S.MEX1), int(S.GT0) + 1))
 _EXACT = (int(S.H), int(S.THETA), int(S.W), int(S.YHR))
+#: States whose derivative is cut to 0 when they are below 0 and falling (an empty compartment
+#: cannot lose more): :func:`_step` also clamps them at 0 after each sub-step.
+_CLAMPED = (int(S.GP), int(S.GT), int(S.IP), int(S.IL), int(S.ISC1), int(S.ISC2), int(S.GS),
+            int(S.QDEX1), int(S.QDEX2), int(S.GP0), int(S.GT0))
 
 
 def initial_state(patient: Patient) -> np.ndarray:
@@ -514,43 +520,62 @@ def _step(B, n, dt_min, n_sub, dec, sig, saturated):
     """Advance lanes 0..n-1 of block ``B`` (rows _ROW_Y) by ``dt_min`` min, inputs (_ROW_U) held.
 
     One exercise model for all lanes. ``dec`` is :func:`decay_tables`, ``sig`` scratch of
-    shape (3, 2 n_sub + 2, LANES), so a batch run allocates nothing per minute. The exercise
-    signals are evaluated once at each of the 2 n_sub + 1 distinct Runge-Kutta stage times (a
-    sub-step's end is the next one's start). Adds 1.0 to ``saturated[k]`` if lane k's Km0
-    factor (1 - eps w) was saturated during the interval.
+    shape (5, 2 n_sub + 2, LANES) (rows 0-2 the signals, 3-4 their scratch), so a batch run
+    allocates nothing per minute. The exercise signals are evaluated once at each of the
+    2 n_sub + 1 distinct Runge-Kutta stage times (a sub-step's end is the next one's start), in
+    loops over the lanes. Adds 1.0 to ``saturated[k]`` if lane k's Km0 factor (1 - eps w) was
+    saturated during the interval.
     """
     rows = 2 * n_sub + 2
     bench = B[_PA + P.EX_MODEL * _L + 0] > 0.5
     dt = dt_min / n_sub
-    for k in range(n):
-        u_hr = B[_IN + U.U_HR * _L + k]
-        ex = B[_IN + U.EXERCISING * _L + k]
-        h0 = B[_Y + S.H * _L + k]
-        th0 = B[_Y + S.THETA * _L + k]
-        w0 = B[_Y + S.W * _L + k]
-        if bench:
+    # The signals at every stage time, in loops over the lanes (contiguous rows, no branch:
+    # they vectorise); the powers and exponentials that depend on u_hr go first, lane by lane,
+    # into scratch rows sig[3] (theta's decay factors) and sig[4, 0] (the activated u_hr).
+    if bench:
+        for k in range(n):
             # The bench model acts on the activated deviation a(Y) u_hr, with the activation
             # of Breton's low-passed deviation Y at the start of the step held over the step.
+            u_hr = B[_IN + U.U_HR * _L + k]
             ua = 0.0
             if u_hr != 0.0:
                 ua = u_hr * _activation(B[_Y + S.YHR * _L + k], B[_PA + P.HRR * _L + k],
                                         B[_PA + P.R50 * _L + k], B[_PA + P.HILL_N * _L + k])
-            w_start = _max(ua, w0)  # w moves monotonically from w0 towards ua over the step
-            for m in range(rows):
+            sig[4, 0, k] = ua
+        for m in range(rows):
+            for k in range(n):
                 sig[0, m, k], sig[1, m, k], sig[2, m, k] = _bench_exercise_decayed(
-                    h0, th0, w0, ua, B[_PA + P.SENS_GAIN * _L + k], B[_PA + P.TAU_THETA * _L + k],
+                    B[_Y + S.H * _L + k], B[_Y + S.THETA * _L + k], B[_Y + S.W * _L + k],
+                    sig[4, 0, k], B[_PA + P.SENS_GAIN * _L + k], B[_PA + P.TAU_THETA * _L + k],
                     dec[0, m, k], dec[1, m, k], dec[2, m, k])
-        else:
-            w_start = u_hr if ex > 0.5 else w0
-            phi, rate = _theta_rate(u_hr, B[_PA + P.TAU_THETA * _L + k])
-            for m in range(rows):
-                # At rest theta decays at the tabulated rate; u_hr > 0 changes the rate.
-                eth = (dec[1, m, k] if u_hr == 0.0
-                       else math.exp(-rate * _stage_time(m, dt, n_sub, dt_min)))
+        for k in range(n):
+            # w moves monotonically from w0 towards ua over the step.
+            w_start = _max(sig[4, 0, k], B[_Y + S.W * _L + k])
+            over = 1.0 - B[_PA + P.EPS * _L + k] * w_start < B[_PA + P.KM0_FACTOR_MIN * _L + k]
+            saturated[k] += 1.0 if over else 0.0
+    else:
+        for k in range(n):
+            u_hr = B[_IN + U.U_HR * _L + k]
+            if u_hr == 0.0:  # at rest theta decays at the tabulated rate
+                for m in range(rows):
+                    sig[3, m, k] = dec[1, m, k]
+            else:
+                rate = _theta_rate(u_hr, B[_PA + P.TAU_THETA * _L + k])[1]
+                for m in range(rows):
+                    sig[3, m, k] = math.exp(-rate * _stage_time(m, dt, n_sub, dt_min))
+        for m in range(rows):
+            for k in range(n):
+                u_hr = B[_IN + U.U_HR * _L + k]
+                phi, rate = _theta_rate(u_hr, B[_PA + P.TAU_THETA * _L + k])
                 sig[0, m, k], sig[1, m, k], sig[2, m, k] = _exercise_decayed(
-                    h0, th0, w0, u_hr, ex, phi, rate, dec[0, m, k], eth, dec[2, m, k])
-        if 1.0 - B[_PA + P.EPS * _L + k] * w_start < B[_PA + P.KM0_FACTOR_MIN * _L + k]:
-            saturated[k] += 1.0
+                    B[_Y + S.H * _L + k], B[_Y + S.THETA * _L + k], B[_Y + S.W * _L + k], u_hr,
+                    B[_IN + U.EXERCISING * _L + k], phi, rate, dec[0, m, k], sig[3, m, k],
+                    dec[2, m, k])
+        for k in range(n):
+            ex = B[_IN + U.EXERCISING * _L + k]
+            w_start = B[_IN + U.U_HR * _L + k] if ex > 0.5 else B[_Y + S.W * _L + k]
+            over = 1.0 - B[_PA + P.EPS * _L + k] * w_start < B[_PA + P.KM0_FACTOR_MIN * _L + k]
+            saturated[k] += 1.0 if over else 0.0
     size = N_STATES * LANES
     x = _ROW_X * LANES
     dx = _ROW_DX * LANES
@@ -585,6 +610,15 @@ def _step(B, n, dt_min, n_sub, dec, sig, saturated):
                     B[y + i] += sixth * (B[k1 + i] + 2.0 * B[k2 + i] + 2.0 * B[k3 + i]
                                          + B[dx + i])
                     B[x + i] = B[y + i]
+                # The derivative's cut acts only at a stage: a sub-step that starts just above
+                # 0 and falls ends below it, by up to about dt |dx| / 4, and stays there (a
+                # floor of -0.16 mg/dL of plasma glucose at 1 sub-step, -0.04 at 4). Clamping
+                # the sub-step's end at 0 removes that floor at every step size.
+                for c in _CLAMPED:
+                    for k in range(n):
+                        v = _max(B[y + c * _L + k], 0.0)
+                        B[y + c * _L + k] = v
+                        B[x + c * _L + k] = v
     last = rows - 1
     for k in range(n):
         B[_Y + S.H * _L + k] = sig[0, last, k]
@@ -613,7 +647,7 @@ def advance(x, p, u, dt_min, n_sub):
         B[_IN + i * _L] = u[i]
     saturated = np.zeros(LANES)
     _step(B, 1, dt_min, n_sub, decay_tables(B, dt_min, n_sub, 1),
-          np.empty((3, 2 * n_sub + 2, LANES)), saturated)
+          np.empty((5, 2 * n_sub + 2, LANES)), saturated)
     y = np.empty(N_STATES)
     for i in range(N_STATES):
         y[i] = B[_Y + i * _L]
@@ -647,7 +681,7 @@ def _blocks(params):
     return order, starts, counts
 
 
-def simulate_batch(x0, params, inputs, n_sub):
+def simulate_batch(x0, params, inputs, n_sub, record=None, input_rows=None):
     """Integrate many patients over many 1-minute intervals in one compiled call.
 
     Patients run in blocks of :data:`LANES` of one exercise model (a short block repeats its
@@ -661,27 +695,39 @@ def simulate_batch(x0, params, inputs, n_sub):
         Initial states.
     params : ndarray, shape (n, N_PARAMS)
         Parameter rows (:func:`virtual_patient.params.model_parameters`).
-    inputs : ndarray, shape (n, M, N_INPUTS)
+    inputs : ndarray, shape (n, M, N_INPUTS), or (r, M, N_INPUTS) with ``input_rows``
         Inputs of minute t = 0..M-1, held over [t, t+1).
     n_sub : int
         RK4 sub-steps per minute.
+    record : sequence of int, optional
+        The states to return (:class:`S` indices, in this order); default all. A caller that
+        reads only glucose saves writing (and first-touching) the rest: 1000 patient-days of
+        all states are 334 MB.
+    input_rows : ndarray of int, shape (n,), optional
+        Patient k's inputs are ``inputs[input_rows[k]]`` (a population that repeats patients
+        passes each distinct input set once, not an 80 MB copy); default row k.
 
     Returns
     -------
-    states : ndarray, shape (n, M + 1, N_STATES)
-        Row t is the state at the start of minute t.
+    states : ndarray, shape (n, M + 1, len(record))
+        Row t is the state at the start of minute t (default: all N_STATES states).
     saturated_minutes : ndarray, shape (n,)
         Minutes in which the Km0 factor was saturated.
     """
-    n_pat, n_min = inputs.shape[0], inputs.shape[1]
+    n_pat, n_min = x0.shape[0], inputs.shape[1]
+    rec = np.arange(x0.shape[1]) if record is None else np.asarray(record, dtype=np.intp)
+    rows = np.arange(n_pat) if input_rows is None else np.asarray(input_rows, dtype=np.intp)
+    if rows.shape != (n_pat,) or (n_pat and not 0 <= rows.min() <= rows.max() < len(inputs)):
+        raise ValueError(f'input_rows must give one row of inputs ({len(inputs)}) per patient '
+                         f'({n_pat})')
     # Allocated by numpy, which asks for transparent huge pages: first-touching 334 MB of
     # states (1000 patient-days) through numba's allocator costs 0.3-0.5 s of page faults.
-    out = np.empty((n_pat, n_min + 1, x0.shape[1]))
+    out = np.empty((n_pat, n_min + 1, len(rec)))
     saturated = np.zeros(n_pat)
     order, starts, counts = _blocks(params)
     n_threads = min(numba.get_num_threads(), len(starts))
     cuts = np.linspace(0, len(starts), n_threads + 1).astype(int)
-    args = (x0, params, inputs, n_sub, out, saturated, order, starts, counts)
+    args = (x0, params, inputs, rows, n_sub, out, rec, saturated, order, starts, counts)
     if n_threads <= 1:
         _simulate_blocks(*args, 0, len(starts))
     else:
@@ -692,12 +738,13 @@ def simulate_batch(x0, params, inputs, n_sub):
 
 
 @numba.njit(cache=True, nogil=True, error_model='numpy')
-def _simulate_blocks(x0, params, inputs, n_sub, out, saturated, order, starts, counts, first,
-                     stop):
-    """Fill ``out`` and ``saturated`` of blocks ``first``..``stop`` - 1 (:func:`_blocks`)."""
+def _simulate_blocks(x0, params, inputs, rows, n_sub, out, record, saturated, order, starts,
+                     counts, first, stop):
+    """Fill ``out`` (states ``record``) and ``saturated`` of blocks ``first``..``stop`` - 1."""
     n_min = inputs.shape[1]
     n = x0.shape[1]
     n_in = inputs.shape[2]
+    n_rec = record.shape[0]
     for b in range(first, stop):
         lanes = np.empty(LANES, np.intp)
         for lane in range(LANES):
@@ -711,19 +758,22 @@ def _simulate_blocks(x0, params, inputs, n_sub, out, saturated, order, starts, c
                 B[_Y + i * _L + lane] = x0[lanes[lane], i]
         n_lanes = counts[b]
         dec = decay_tables(B, 1.0, n_sub, n_lanes)
-        sig = np.empty((3, 2 * n_sub + 2, LANES))
+        sig = np.empty((5, 2 * n_sub + 2, LANES))
         sat = np.zeros(LANES)
         for lane in range(counts[b]):
-            out[lanes[lane], 0] = x0[lanes[lane]]
+            for i in range(n_rec):
+                out[lanes[lane], 0, i] = x0[lanes[lane], record[i]]
+        src = np.empty(LANES, np.intp)
+        for lane in range(LANES):
+            src[lane] = rows[lanes[lane]]
         for t in range(n_min):
             for lane in range(LANES):
                 for i in range(n_in):
-                    B[_IN + i * _L + lane] = inputs[lanes[lane], t, i]
+                    B[_IN + i * _L + lane] = inputs[src[lane], t, i]
             _step(B, n_lanes, 1.0, n_sub, dec, sig, sat)
-            for lane in range(counts[b]):
-                row = out[lanes[lane], t + 1]
-                for i in range(n):
-                    row[i] = B[_Y + i * _L + lane]
+            for lane in range(n_lanes):
+                for i in range(n_rec):
+                    out[lanes[lane], t + 1, i] = B[_Y + record[i] * _L + lane]
         for lane in range(counts[b]):
             saturated[lanes[lane]] = sat[lane]
 

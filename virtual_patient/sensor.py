@@ -112,11 +112,15 @@ class CGM:
         return minute % self.params.sample_min == 0
 
     def trace(self, gs_mgdl: np.ndarray) -> np.ndarray:
-        """Return readings for a per-minute trace, held between samples (row t: minute t)."""
+        """Return readings for a per-minute trace, held between samples (row t: minute t).
+
+        Noise-free, ``gs_mgdl`` may hold many traces (minutes on the last axis).
+        """
         if self.noise is None:
             # Noise-free: the same held, clipped samples as read() gives, without a Python loop.
-            held = np.asarray(gs_mgdl, dtype=float)[
-                np.arange(len(gs_mgdl)) // self.params.sample_min * self.params.sample_min]
+            gs = np.asarray(gs_mgdl, dtype=float)
+            held = gs[..., np.arange(gs.shape[-1]) // self.params.sample_min
+                      * self.params.sample_min]
             return np.clip(held, self.params.min_mgdl, self.params.max_mgdl)
         out = np.empty(len(gs_mgdl))
         last = float('nan')

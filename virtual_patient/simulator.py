@@ -36,7 +36,7 @@ from virtual_patient.intake import intake_schedule, meal_size_input
 from virtual_patient.model import (
     DEFAULT_SUBSTEPS, initial_state, N_INPUTS, parameter_matrix, plasma_glucose_mgdl, S,
     sensor_glucose_mgdl, simulate_batch, U)
-from virtual_patient.params import get_patient, Patient
+from virtual_patient.params import get_patient, P, Patient
 from virtual_patient.sensor import CGM, noise_seed, SensorParams
 
 CSV_COLUMNS = ('patient', 't_min', 'bg_mgdl', 'cgm_mgdl', 'hr_bpm', 'h', 'theta', 'w',
@@ -115,8 +115,10 @@ class Scenario:
 class Result:
     """Per-minute traces of a batch run; arrays have shape (n_patients, M + 1).
 
-    ``states`` has shape (n_patients, M + 1, N_STATES). ``km0_saturated_min`` counts the minutes
-    where (1 - eps w) hit its floor; ``hr_gaps_filled`` the heart-rate minutes that were gaps.
+    ``states`` has shape (n_patients, M + 1, N_STATES), or (n_patients, M + 1, 0) when the run
+    kept only glucose (``simulate(..., full_states=False)``). ``km0_saturated_min`` counts the
+    minutes where (1 - eps w) hit its floor; ``hr_gaps_filled`` the heart-rate minutes that were
+    gaps.
     """
 
     patients: list
@@ -132,6 +134,9 @@ class Result:
 
     def write_csv(self, path_or_file) -> None:
         """Write one row per minute per patient with the columns of :data:`CSV_COLUMNS`."""
+        if not self.states.shape[2]:
+            raise ValueError('write_csv needs the exercise states: simulate with '
+                             'full_states=True')
         own = isinstance(path_or_file, str)
         f = open(path_or_file, 'w', newline='') if own else path_or_file
         try:
@@ -207,15 +212,18 @@ def model_name(scenario: Scenario) -> str:
 
 def simulate(patient_names, scenario: Scenario, sensor_noise: bool = True, seed: int = 0,
              sensor: SensorParams = SensorParams(), n_sub: int = DEFAULT_SUBSTEPS,
-             patients: list | None = None) -> Result:
+             patients: list | None = None, full_states: bool = True) -> Result:
     """Simulate every patient in ``patient_names`` under ``scenario`` in one batch call.
 
     ``patients`` may give :class:`Patient` records directly (e.g. with a changed beta).
+    ``full_states=False`` keeps only glucose (``Result.states`` has no columns; BG, CGM, heart
+    rate and insulin as always): 1000 patient-days of every state are 334 MB to write and read.
     """
     if patients is None:
         patients = [get_patient(name) for name in patient_names]
     # Inputs, parameters and initial state once per distinct patient record: a population that
-    # repeats patients (1000 = 100 x the 10 adults) pays the Python side 10 times, not 1000.
+    # repeats patients (1000 = 100 x the 10 adults) pays the Python side 10 times, not 1000,
+    # and the kernel reads each distinct input set through ``index``.
     rows: dict[int, int] = {}
     index = np.array([rows.setdefault(id(p), len(rows)) for p in patients], dtype=np.intp)
     distinct = list({id(p): p for p in patients}.values())
@@ -226,18 +234,31 @@ def simulate(patient_names, scenario: Scenario, sensor_noise: bool = True, seed:
     filled = built[0][2]
     x0 = np.stack([initial_state(p) for p in distinct])[index]
     params = parameter_matrix(distinct, model_name(scenario))[index]
-    states, saturated = simulate_batch(x0, params, inputs[:, :-1][index], n_sub)
-    inputs = inputs[index]
-    if model_name(scenario) == 'paper':
-        # w is u_hr itself while exercising: report it so on row t (minute t's value), as the
-        # paper defines it; the integrator never reads the stored w of an exercising minute.
-        exercising = inputs[:, :, U.EXERCISING] > 0.5
-        states[:, :, S.W] = np.where(exercising, inputs[:, :, U.U_HR], states[:, :, S.W])
-    bg = plasma_glucose_mgdl(states, params[:, None, :])
-    gs = sensor_glucose_mgdl(states, params[:, None, :])
-    cgm = np.stack([CGM(sensor, noise_seed(seed, p.name), noise=sensor_noise).trace(gs[k])
-                    for k, p in enumerate(patients)])
-    insulin = inputs[:, :, U.INSULIN] * MIN_PER_H
+    record = None if full_states else (S.GP, S.GS)
+    out, saturated = simulate_batch(x0, params, np.ascontiguousarray(inputs[:, :-1]), n_sub,
+                                    record=record, input_rows=index)
+    vg = params[:, None, P.VG]
+    if full_states:
+        states = out
+        if model_name(scenario) == 'paper':
+            # w is u_hr itself while exercising: report it so on row t (minute t's value), as
+            # the paper defines it; the integrator never reads the stored w of an exercising
+            # minute.
+            exercising = inputs[index, :, U.EXERCISING] > 0.5
+            states[:, :, S.W] = np.where(exercising, inputs[index, :, U.U_HR],
+                                         states[:, :, S.W])
+        bg = plasma_glucose_mgdl(states, params[:, None, :])
+        gs = sensor_glucose_mgdl(states, params[:, None, :])
+    else:
+        states = out[:, :, :0]
+        bg = out[:, :, 0] / vg
+        gs = out[:, :, 1] / vg
+    if sensor_noise:
+        cgm = np.stack([CGM(sensor, noise_seed(seed, p.name)).trace(gs[k])
+                        for k, p in enumerate(patients)])
+    else:
+        cgm = CGM(sensor, noise=False).trace(gs)
+    insulin = (inputs[:, :, U.INSULIN] * MIN_PER_H)[index]
     result = Result(patients=list(patients), t_min=np.arange(scenario.minutes + 1),
                     states=states, bg_mgdl=bg, cgm_mgdl=cgm, hr_bpm=hrs,
                     insulin_u_per_h=insulin, km0_saturated_min=saturated,
