@@ -685,8 +685,9 @@ def simulate_batch(x0, params, inputs, n_sub, record=None, input_rows=None):
     """Integrate many patients over many 1-minute intervals in one compiled call.
 
     Patients run in blocks of :data:`LANES` of one exercise model (a short block repeats its
-    last patient); the blocks are split over ``numba.get_num_threads()`` Python threads, each
-    running the compiled block loop with the GIL released (a ``prange`` kernel took 3x as long
+    last patient); the blocks are split over ``numba.get_num_threads()`` Python threads (in
+    chunks, eight a thread, taken in turn), each running the compiled block loop with the GIL
+    released (a ``prange`` kernel took 3x as long
     to compile, with no faster run).
 
     Parameters
@@ -726,14 +727,16 @@ def simulate_batch(x0, params, inputs, n_sub, record=None, input_rows=None):
     saturated = np.zeros(n_pat)
     order, starts, counts = _blocks(params)
     n_threads = min(numba.get_num_threads(), len(starts))
-    cuts = np.linspace(0, len(starts), n_threads + 1).astype(int)
     args = (x0, params, inputs, rows, n_sub, out, rec, saturated, order, starts, counts)
     if n_threads <= 1:
         _simulate_blocks(*args, 0, len(starts))
     else:
+        # Eight chunks a thread, taken in turn: on a shared machine a thread whose core is
+        # busy does fewer of them, instead of the other thread waiting for its half.
+        cuts = np.unique(np.linspace(0, len(starts), 8 * n_threads + 1).astype(int))
         with ThreadPoolExecutor(n_threads) as pool:
             list(pool.map(lambda i: _simulate_blocks(*args, cuts[i], cuts[i + 1]),
-                          range(n_threads)))
+                          range(len(cuts) - 1)))
     return out, saturated
 
 

@@ -119,9 +119,9 @@ class CGM:
         if self.noise is None:
             # Noise-free: the same held, clipped samples as read() gives, without a Python loop.
             gs = np.asarray(gs_mgdl, dtype=float)
-            held = gs[..., np.arange(gs.shape[-1]) // self.params.sample_min
-                      * self.params.sample_min]
-            return np.clip(held, self.params.min_mgdl, self.params.max_mgdl)
+            step = int(self.params.sample_min)
+            samples = np.clip(gs[..., ::step], self.params.min_mgdl, self.params.max_mgdl)
+            return np.repeat(samples, step, axis=-1)[..., :gs.shape[-1]]
         out = np.empty(len(gs_mgdl))
         last = float('nan')
         for minute, g in enumerate(gs_mgdl):
