@@ -128,6 +128,9 @@ def test_glucose_only_run_and_shared_inputs_give_the_full_run_s_glucose():
     np.testing.assert_array_equal(shared[:, :, 0], full.states[[0] * 3, :, S.GS])
     with pytest.raises(ValueError, match='input_rows'):
         simulate_batch(x0, params, np.ascontiguousarray(inputs), 1, input_rows=np.ones(3, int))
+    with pytest.raises(ValueError, match='record'):
+        simulate_batch(x0, params, np.ascontiguousarray(inputs), 1, record=(S.GP, len(S)),
+                       input_rows=np.zeros(3, int))
 
 
 @pytest.mark.parametrize('model', ['bench', 'paper'])

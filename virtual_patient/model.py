@@ -721,6 +721,8 @@ def simulate_batch(x0, params, inputs, n_sub, record=None, input_rows=None):
     if rows.shape != (n_pat,) or (n_pat and not 0 <= rows.min() <= rows.max() < len(inputs)):
         raise ValueError(f'input_rows must give one row of inputs ({len(inputs)}) per patient '
                          f'({n_pat})')
+    if rec.ndim != 1 or (len(rec) and not 0 <= rec.min() <= rec.max() < x0.shape[1]):
+        raise ValueError(f'record must list state indices below {x0.shape[1]}, got {record}')
     # Allocated by numpy, which asks for transparent huge pages: first-touching 334 MB of
     # states (1000 patient-days) through numba's allocator costs 0.3-0.5 s of page faults.
     out = np.empty((n_pat, n_min + 1, len(rec)))

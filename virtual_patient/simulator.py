@@ -250,7 +250,7 @@ def simulate(patient_names, scenario: Scenario, sensor_noise: bool = True, seed:
         bg = plasma_glucose_mgdl(states, params[:, None, :])
         gs = sensor_glucose_mgdl(states, params[:, None, :])
     else:
-        states = out[:, :, :0]
+        states = np.empty(out.shape[:2] + (0,))  # not a view: out is freed
         bg = out[:, :, 0] / vg
         gs = out[:, :, 1] / vg
     if sensor_noise:
