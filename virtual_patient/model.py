@@ -611,9 +611,9 @@ def _step(B, n, dt_min, n_sub, dec, sig, saturated):
                                          + B[dx + i])
                     B[x + i] = B[y + i]
                 # The derivative's cut acts only at a stage: a sub-step that starts just above
-                # 0 and falls ends below it, by up to about dt |dx| / 4, and stays there (a
-                # floor of -0.16 mg/dL of plasma glucose at 1 sub-step, -0.04 at 4). Clamping
-                # the sub-step's end at 0 removes that floor at every step size.
+                # 0 and falls ends below it, by a fraction of dt |dx|, and stays there (a floor
+                # of -0.16 mg/dL of plasma glucose at 1 sub-step, -0.04 at 4). Clamping the
+                # sub-step's end at 0 removes that floor at every step size.
                 for c in _CLAMPED:
                     for k in range(n):
                         v = _max(B[y + c * _L + k], 0.0)
@@ -687,8 +687,7 @@ def simulate_batch(x0, params, inputs, n_sub, record=None, input_rows=None):
     Patients run in blocks of :data:`LANES` of one exercise model (a short block repeats its
     last patient); the blocks are split over ``numba.get_num_threads()`` Python threads (in
     chunks, eight a thread, taken in turn), each running the compiled block loop with the GIL
-    released (a ``prange`` kernel took 3x as long
-    to compile, with no faster run).
+    released (a ``prange`` kernel took 3x as long to compile, with no faster run).
 
     Parameters
     ----------
