@@ -346,16 +346,20 @@ def batch_metrics(bg_mgdl: np.ndarray) -> dict:
     }
 
 
-def _simulate_chunk(specs, scenario, sensor_noise, seed):
+def _simulate_chunk(specs, scenario, sensor_noise, seed, full_states=True):
     from virtual_patient.simulator import simulate
     patients = [s.build() for s in specs]
     return simulate([p.name for p in patients], scenario, sensor_noise=sensor_noise, seed=seed,
-                    patients=patients)
+                    patients=patients, full_states=full_states)
 
 
 def sweep_chunk_task(specs, scenario, sensor_noise: bool, seed: int, want: str):
-    """Simulate one chunk on a worker; return its Result (``arrays``) or its metrics."""
-    result = _simulate_chunk(specs, scenario, sensor_noise, seed)
+    """Simulate one chunk on a worker; return its Result (``arrays``) or its metrics.
+
+    Metrics need glucose only, so the kernel keeps no other state (x1.7-1.9 at 1000 patients,
+    BENCHMARKS.md, batch core round 4).
+    """
+    result = _simulate_chunk(specs, scenario, sensor_noise, seed, full_states=want == 'arrays')
     if want == 'arrays':
         return result
     return [s.name for s in specs], batch_metrics(result.bg_mgdl), result.warnings
