@@ -13,14 +13,8 @@ piggybacked on a burst of data), so with the default a message dropped on the wa
 CPU-starved recorder (its shared-memory port full) came back 3 s later, or never when its
 writer left sooner: a lockstep trial runs a simulated hour in a fraction of a second. Measured
 before the change (a day of adult#004, the recorder stopped with SIGSTOP for 0.3 s at minute
-1328): the bag lacked the last 5 samples of /cgm, /insulin/basal_rate and /hypo/*.
-
-The same profile keeps Fast DDS's default transports (shared memory, UDPv4) but waits 30 s, not
-1 s, before it gives up a shared-memory port whose reader has stopped taking messages: a given-up
-port is never used again, so a recorder stalled for 2.5 s kept 80 of the controller's 292 basal
-commands (rmw_fastrtps applies the default participant profile and changes only discovery for
-``LOCALHOST``). A profile of the user's own (``FASTRTPS_DEFAULT_PROFILES_FILE``) is left in
-force.
+1328): the bag lacked the last 5 samples of /cgm, /insulin/basal_rate and /hypo/*. A profile
+of the user's own (``FASTRTPS_DEFAULT_PROFILES_FILE``) is left in force.
 """
 
 from __future__ import annotations

@@ -220,8 +220,9 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
       and the recorder's readers): this stall lost 18 of /exercise/state in one of three
       runs, a 2.5-s one at minute 300 lost 210 of the controller's 292 basal commands in two
       of three (every /bg arrived; one of those trials passed, as only the per-minute topics
-      were checked). Now 5000, and Fast DDS gives up a shared-memory port after 30 s without
-      a reader taking from it instead of 1 s: none lost in 11 runs of 2.5-5 s stalls.
+      were checked). Now 5000: none lost in 11 runs of 2.5-3 s stalls. From about 5 s Fast
+      DDS may give up the recorder's shared-memory port (its 1-s health check); the trial
+      then fails saying so (the patient's count of what it took covers the controller).
     """
     scenario = tmp_path / 'a_day.yaml'
     scenario.write_text(_A_DAY)
