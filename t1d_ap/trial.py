@@ -78,8 +78,9 @@ CONTROLLER_SETTLE_S = 0.5
 #: (on its side, which the patient cannot see) would lose its first answer, s.
 EXTERNAL_SETTLE_S = 1.0
 #: How long a domain found in use is probed to name the nodes in it (discovery of an existing
-#: node took up to 2.1 s here, more under load; stops at the first node seen), s.
-NAME_PROBE_S = 8.0
+#: node took up to 2.1 s here, more under load: 8 s ran out in two fresh-clone test runs of
+#: three; stops at the first node seen), s.
+NAME_PROBE_S = 20.0
 #: Name (and log name) of the one process of a ``single_process`` trial's nodes.
 SINGLE_PROCESS = 'nodes'
 #: Interpreter names that mean "this Python" in a controller command (it has the ROS wheels).
