@@ -148,7 +148,6 @@ class VirtualPatient(Node):
         self._recorder_ready = False
         quiet_subscription(self, Bool, 'recorder/ready', self._on_recorder_ready, LATCHED)
         self._hr_seen = 0
-        self._callbacks = 0
         #: Messages taken per input topic (relative name), for the supervisor's bag check.
         self._received: Counter = Counter()
         self._answers = 0
@@ -223,8 +222,12 @@ class VirtualPatient(Node):
             self._warn('carbs', f'refused carbs {msg.data!r} g (0-300 g accepted)')
 
     def _took(self, topic):
-        self._callbacks += 1
         self._received[topic] += 1
+
+    @property
+    def _callbacks(self) -> int:
+        """Input messages served so far (what :meth:`_drain` watches for)."""
+        return sum(self._received.values())
 
     def _report_decision(self, kind, decision):
         if decision.outcome != 'accepted':

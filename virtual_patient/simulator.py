@@ -237,7 +237,6 @@ def simulate(patient_names, scenario: Scenario, sensor_noise: bool = True, seed:
     record = None if full_states else (S.GP, S.GS)
     out, saturated = simulate_batch(x0, params, np.ascontiguousarray(inputs[:, :-1]), n_sub,
                                     record=record, input_rows=index)
-    vg = params[:, None, P.VG]
     if full_states:
         states = out
         if model_name(scenario) == 'paper':
@@ -251,6 +250,7 @@ def simulate(patient_names, scenario: Scenario, sensor_noise: bool = True, seed:
         gs = sensor_glucose_mgdl(states, params[:, None, :])
     else:
         states = np.empty(out.shape[:2] + (0,))  # not a view: out is freed
+        vg = params[:, None, P.VG]   # as plasma_glucose_mgdl and sensor_glucose_mgdl divide
         bg = out[:, :, 0] / vg
         gs = out[:, :, 1] / vg
     if sensor_noise:
