@@ -250,10 +250,13 @@ def fork_node(server: ForkServer | None, argv, env: dict, log_path) -> ForkedPro
         return None
 
 
-def node_argv(module: str, params_file: Path, extra: list | None = None) -> list:
-    """Return the command line of a node module run with this interpreter."""
-    return [sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file),
-            *(extra or [])]
+def node_argv(module: str, params_file: Path, extra: list | None = None, own=()) -> list:
+    """Return the command line of a node module run with this interpreter.
+
+    ``own``: the node's own flags, before ``--ros-args``; ``extra``: more ROS arguments.
+    """
+    return [sys.executable, '-m', module, *own, '--ros-args', '--params-file',
+            str(params_file), *(extra or [])]
 
 
 def stop_all(children, grace_s: float = STOP_GRACE_S) -> None:

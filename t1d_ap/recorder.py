@@ -22,6 +22,17 @@ copy and ``t1d-ap repair`` repairs it on disk. While it writes, the recorder hol
 ``flock`` on the MCAP, which tells a reader that the bag is still being recorded. With sqlite3
 storage the transaction is committed at the same period.
 
+Stalls: with ``--udp`` (what a trial starts) the recorder's readers take their data over UDP on
+loopback, never through shared memory (:func:`t1d_ros.environment.recorder_over_udp`). Fast
+DDS gives up a shared-memory reader's full port after 1 s without a take, and every later
+message with it; over UDP the reliable writers resend what a stalled recorder lacks once it
+runs again, from histories of ``t1d_ros.qos.RELIABLE``'s depth. A lockstep trial's patient
+waits up to its ack budget (``virtual_patient.node.ACK_BUDGET_S``) for the recorder after the
+last minute, so a stall must end within that of the trial's end. Not the default: a
+best-effort subscription (``best_effort_topics``: /clock and heart_rate unless told) has no
+repair, and a burst overflows a UDP socket (about 200 KB) sooner than a shared-memory port (31
+of a burst's /clock samples lost in the recorder's test); a trial subscribes reliably only.
+
 Throughput: each callback also takes the messages queued behind it on its subscription, so the
 executor's per-message overhead (hundreds of microseconds) is paid once per burst, not once per
 message.
@@ -37,6 +48,7 @@ import bisect
 import fcntl
 import signal
 import struct
+import sys
 import time
 from pathlib import Path
 
@@ -56,12 +68,15 @@ from std_msgs.msg import Bool
 from t1d_ap.message_types import CLOCK_TYPE, message_class, TOPICS
 from t1d_common.parameters import ParamSpec
 from t1d_common.units import NS_PER_S
+from t1d_ros.environment import recorder_over_udp
 from t1d_ros.parameters import declare_all
 from t1d_ros.qos import RELIABLE, SENSOR_INPUT
 from t1d_ros.run import HeldGroup, run_node, take_one
 
 #: What is recorded by default: the topic table of docs/nodes.md.
 DEFAULT_TOPICS = list(TOPICS)
+#: The recorder's own flag (before ``--ros-args``): its readers on UDP only (module docstring).
+UDP_FLAG = '--udp'
 #: Topics subscribed best effort, so that both reliable and best-effort publishers match
 #: (heart-rate bridges may be either; rclpy's own /clock subscription is best effort too).
 DEFAULT_BEST_EFFORT = ['/clock', 'heart_rate']
@@ -566,8 +581,18 @@ class Recorder(Node):
 
 
 def main(args=None) -> int:
-    """Console entry point ``recorder``."""
-    return run_node(Recorder, args)
+    """Console entry point ``recorder [--udp] [--ros-args ...]``.
+
+    ``--udp`` (before ``--ros-args``): the readers take UDP only (see the module), what a trial
+    asks for, all of whose subscriptions are reliable.
+    """
+    argv = list(sys.argv if args is None else args)
+    own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    if UDP_FLAG not in own[1:]:
+        return run_node(Recorder, argv)
+    argv.remove(UDP_FLAG)
+    with recorder_over_udp():
+        return run_node(Recorder, argv)
 
 
 if __name__ == '__main__':

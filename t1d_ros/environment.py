@@ -19,7 +19,10 @@ of the user's own (``FASTRTPS_DEFAULT_PROFILES_FILE``) is left in force.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import os
+import socket
+import tempfile
 
 #: The variable rcl reads in ``rclpy.init`` and the value of this project.
 DISCOVERY_RANGE_VAR = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
@@ -55,6 +58,81 @@ PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE
 PROFILE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds')
 
 
+#: The recorder's Fast DDS profile (:func:`recorder_over_udp`): every reader takes its data on
+#: one UDP port of loopback, so no writer delivers to it through shared memory. rmw_fastrtps
+#: gives each participant both transports with discovery on localhost and cannot be told
+#: otherwise, but a reader's own locators decide where writers send. ``ros_discovery_info`` (the
+#: graph's reader) keeps the defaults: rmw asks for a port of its own there, which Fast DDS refuses
+#: beside explicit locators. The writers' heartbeat is :data:`HEARTBEAT_MS`'s.
+RECORDER_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<!-- Fast DDS profile of a t1d_exercise_ap recorder (t1d_ros/environment.py), written at its
+     start: its readers take data over UDP on loopback only, never from shared memory. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_reader profile_name="t1d_ap_recorder_reader" is_default_profile="true">
+    <unicastLocatorList>
+      <locator><udpv4><address>127.0.0.1</address><port>{port}</port></udpv4></locator>
+    </unicastLocatorList>
+  </data_reader>
+  <data_reader profile_name="ros_discovery_info"/>
+  <data_writer profile_name="t1d_ap_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec><nanosec>{heartbeat_ns}</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
+</profiles>
+"""
+
+
+def free_udp_port() -> int:
+    """Return a UDP port no socket holds now (the kernel's choice; free until someone binds it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(('0.0.0.0', 0))
+        return sock.getsockname()[1]
+
+
+@contextmanager
+def recorder_over_udp(environ=None):
+    """Run the block with this process's readers on UDP only (:data:`RECORDER_PROFILE`).
+
+    Fast DDS gives up, for good, the shared-memory port of a reader that has taken nothing for
+    1 s once the port is full (its health check): a recorder stalled longer than that (starved
+    of CPU, stopped) lost every later message. Over UDP the stalled reader's socket overflows
+    instead, and its reliable writers resend what it lacks once it runs again, from their
+    histories (``t1d_ros.qos.RELIABLE``: about 15 s of a lockstep trial).
+
+    The profile is written to a temporary file named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` for
+    the block (the node's main, whose ``rclpy.init`` and first node read it; the heartbeat
+    profile of :func:`use_fast_heartbeat` then leaves it in force, as a file not of ours), and
+    removed after. A profile of the user's is left in force: yields None then, else the path.
+    """
+    env = os.environ if environ is None else environ
+    if _users_profile(env):
+        yield None
+        return
+    fd, path = tempfile.mkstemp(prefix='t1d_ap_recorder_', suffix='.xml')
+    with os.fdopen(fd, 'w') as out:
+        out.write(RECORDER_PROFILE.format(port=free_udp_port(),
+                                          heartbeat_ns=HEARTBEAT_MS * 1_000_000))
+    before = {name: env.pop(name, None) for name in PROFILE_VARS}
+    env[PROFILE_VARS[0]] = path
+    try:
+        yield path
+    finally:
+        os.unlink(path)
+        for name, value in before.items():
+            env.pop(name, None)
+            if value is not None:
+                env[name] = value
+
+
+def _users_profile(env) -> bool:
+    """Whether either variable of :data:`PROFILE_VARS` names a file not of :data:`PROFILE_DIR`."""
+    return any(env.get(name) and os.path.dirname(os.path.abspath(env[name])) != PROFILE_DIR
+               for name in PROFILE_VARS)
+
+
 def use_project_dds(environ=None) -> None:
     """Set both parts of this project's DDS environment (loopback discovery, fast heartbeat)."""
     use_localhost_discovery(environ)
@@ -86,8 +164,7 @@ def use_fast_heartbeat(period_ms: int = HEARTBEAT_MS, environ=None) -> str | Non
         The environment to change (None: ``os.environ``).
     """
     env = os.environ if environ is None else environ
-    if any(env.get(name) and os.path.dirname(os.path.abspath(env[name])) != PROFILE_DIR
-           for name in PROFILE_VARS):
+    if _users_profile(env):
         return None
     path = env[PROFILE_VARS[0]] = profile_path(period_ms)
     return path

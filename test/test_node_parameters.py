@@ -7,6 +7,7 @@ without starting ROS, and docs/nodes.md holds their tables.
 
 import dataclasses
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,8 @@ from t1d_ap import cli, params_cmd
 from t1d_ap.recorder import Recorder
 from t1d_common.parameters import param, ParamSpec, specs_of, text_table
 from t1d_ros.environment import (
-    DISCOVERY_RANGE_VAR, HEARTBEAT_MS, PROFILE_VARS, use_fast_heartbeat, use_localhost_discovery)
+    DISCOVERY_RANGE_VAR, HEARTBEAT_MS, PROFILE_VARS, recorder_over_udp, use_fast_heartbeat,
+    use_localhost_discovery)
 from t1d_ros.run import help_text
 from virtual_patient.node import VirtualPatient
 from virtual_patient.parameters import SESSION, SPECS as PATIENT_SPECS
@@ -211,3 +213,32 @@ def test_the_fast_heartbeat_profile_is_set_by_the_node_main_and_a_user_profile_w
     assert replay is not None and replay.endswith('_5ms.xml') and env[PROFILE_VARS[0]] == replay
     user = {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}
     assert use_fast_heartbeat(environ=user) is None and PROFILE_VARS[0] not in user
+
+
+def test_the_recorders_profile_puts_its_readers_on_one_udp_port_for_the_block_only(tmp_path):
+    """recorder_over_udp: a default reader profile with one loopback UDP locator (a port free
+    now), the graph's reader left to the defaults, our heartbeat; the environment and the file
+    are as before once the block ends; a user's profile is never replaced."""
+    ours = {PROFILE_VARS[0]: use_fast_heartbeat(environ={})}
+    before = dict(ours)
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    with recorder_over_udp(ours) as path:
+        assert ours == {PROFILE_VARS[0]: path}
+        root = ElementTree.parse(path).getroot()
+        readers = {r.get('profile_name'): r for r in root.findall('p:data_reader', ns)}
+        default = next(r for r in readers.values() if r.get('is_default_profile') == 'true')
+        locator, = default.findall('p:unicastLocatorList/p:locator/p:udpv4', ns)
+        assert locator.find('p:address', ns).text == '127.0.0.1'
+        port = int(locator.find('p:port', ns).text)
+        assert 1024 <= port <= 65535
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(('0.0.0.0', port))   # free: Fast DDS can open it
+        assert list(readers['ros_discovery_info']) == []
+        assert root.find('p:data_writer/p:times/p:heartbeatPeriod/p:nanosec', ns).text == str(
+            HEARTBEAT_MS * 1_000_000)
+        # The node's main then sets the heartbeat profile: it leaves this one in force.
+        assert use_fast_heartbeat(environ=ours) is None and ours[PROFILE_VARS[0]] == path
+    assert ours == before and not Path(path).exists()
+    user = {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}
+    with recorder_over_udp(user) as path:
+        assert path is None and user == {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}

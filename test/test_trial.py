@@ -20,7 +20,7 @@ from t1d_ap.report import bag_traces
 from t1d_ap.scenario import load_scenario
 from t1d_ap.trial import run_trial, TrialFailed
 from t1d_ap.testing.bags import message_counts, raw_streams
-from t1d_ap.testing.processes import poll_until, wait_until
+from t1d_ap.testing.processes import poll_until, udp_queued_bytes, wait_until
 from virtual_patient.params import get_patient
 from virtual_patient.simulator import simulate
 
@@ -207,21 +207,22 @@ controller:
 """
 
 
-def test_a_recorder_stalled_for_0p9_s_loses_no_message(tmp_path):
-    """The recorder stopped (SIGSTOP) for 0.9 s from minute 20 of a day: every message is in
+def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
+    """The recorder stopped (SIGSTOP) for 3 s from minute 20 of a day: every message is in
     the bag, the controller's included.
 
-    Meanwhile its shared-memory port overflows, and what was dropped there comes back only
-    through a writer's heartbeat and only while the writer still holds it. History:
+    Meanwhile its UDP socket overflows (its readers take no shared memory), and what was
+    dropped there comes back through the writers' heartbeats while they still hold it.
+    History:
     - Fast DDS's 3-s heartbeat: a 0.3-s stall at minute 1328 of a day lost the last 5
       samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left before it came);
       the project's profile heartbeats every 20 ms.
     - Histories 100 deep: a 0.5-s stall lost 35 of each per-minute topic; now 5000 (writers
       and the recorder's readers, about 15 s of a lockstep trial).
-    - Under 1 s, because a longer stall may cost the recorder its shared-memory port for good
-      (Fast DDS's 1-s health check of a reader that takes nothing): a 3-s stall did in one
-      fresh-clone test run (the bag kept 131 of 1441 /bg; the trial failed saying so), and
-      a 5-s one in one run of two by bench/stall_recorder.py.
+    - The recorder's readers on shared memory: Fast DDS gives up a full port whose reader
+      has taken nothing for 1 s, for good. A 3-s stall did so in one fresh-clone test run
+      (the bag kept 131 of 1441 /bg; the trial failed saying so), and this test stopped at
+      0.9 s; the recorder's readers now take UDP only (t1d_ros.environment.recorder_over_udp).
     """
     scenario = tmp_path / 'a_day.yaml'
     scenario.write_text(_A_DAY)
@@ -236,11 +237,12 @@ def test_a_recorder_stalled_for_0p9_s_loses_no_message(tmp_path):
                      if 't1d_ap.recorder' in Path(f'/proc/{pid}/cmdline').read_text())
         os.kill(int(recorder), signal.SIGSTOP)
         try:
-            stopped_at = _sim_minute(progress)
+            stopped_at, stopped = _sim_minute(progress), time.monotonic()
             # The stall's length is the stimulus: lockstep does not wait for the recorder,
             # so the minutes advance meanwhile (the guard keeps the end out of the stall).
-            poll_until(lambda: _sim_minute(progress) >= 1400, 0.9)
-            resumed_at = _sim_minute(progress)
+            poll_until(lambda: _sim_minute(progress) >= 1400, 3.0)
+            resumed_at, stalled_s = _sim_minute(progress), time.monotonic() - stopped
+            queued = udp_queued_bytes(int(recorder))
         finally:
             os.kill(int(recorder), signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
@@ -248,6 +250,10 @@ def test_a_recorder_stalled_for_0p9_s_loses_no_message(tmp_path):
         proc.kill()
     assert proc.returncode == 0, (stdout + stderr).decode()
     assert resumed_at - stopped_at > 50, (stopped_at, resumed_at)
+    assert stalled_s > 1.5, 'the stall must outlast the 1-s health check of a shared-memory port'
+    # The data came over UDP: its socket filled while the recorder was stopped (over shared
+    # memory, only discovery traffic, 2-18 KB, was seen queued there).
+    assert queued > 100_000, queued
     counts = message_counts(out / 'adult001' / 'bag')
     for topic in ('/clock', '/bg', '/heart_rate', '/exercise/state'):
         assert counts[topic] == 1441, topic

@@ -204,6 +204,28 @@ def parent_pid(pid: int) -> int:
     return int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
 
 
+def udp_queued_bytes(pid: int) -> int:
+    """Return the bytes waiting in the receive queues of process ``pid``'s UDP (IPv4) sockets.
+
+    From ``/proc/net/udp`` (its ``rx_queue``) and the sockets among ``/proc/PID/fd``: what has
+    arrived over UDP and not been read, a stopped recorder's data, say.
+    """
+    inodes = set()
+    for fd in Path(f'/proc/{pid}/fd').iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:   # closed meanwhile
+            continue
+        if target.startswith('socket:['):
+            inodes.add(target[len('socket:['):-1])
+    queued = 0
+    for line in Path('/proc/net/udp').read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            queued += int(fields[4].split(':')[1], 16)
+    return queued
+
+
 def _read(path) -> str:
     try:
         return path.read_text(errors='replace')
