@@ -59,11 +59,12 @@ PROFILE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds'
 
 
 #: The recorder's Fast DDS profile (:func:`recorder_over_udp`): every reader takes its data on
-#: one UDP port of loopback, so no writer delivers to it through shared memory. rmw_fastrtps
-#: gives each participant both transports with discovery on localhost and cannot be told
-#: otherwise, but a reader's own locators decide where writers send. ``ros_discovery_info`` (the
-#: graph's reader) keeps the defaults: rmw asks for a port of its own there, which Fast DDS refuses
-#: beside explicit locators. The writers' heartbeat is :data:`HEARTBEAT_MS`'s.
+#: one UDP port of loopback (:func:`recorder_port`), so no writer delivers to it through shared
+#: memory. rmw_fastrtps gives each participant both transports with discovery on localhost and
+#: cannot be told otherwise, but a reader's own locators decide where writers send.
+#: ``ros_discovery_info`` (the graph's reader) keeps the defaults: rmw asks for a port of its
+#: own there, which Fast DDS refuses beside explicit locators. The writers' heartbeat is
+#: :data:`HEARTBEAT_MS`'s.
 RECORDER_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <!-- Fast DDS profile of a t1d_exercise_ap recorder (t1d_ros/environment.py), written at its
      start: its readers take data over UDP on loopback only, never from shared memory. -->
@@ -85,11 +86,32 @@ RECORDER_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def free_udp_port() -> int:
-    """Return a UDP port no socket holds now (the kernel's choice; free until someone binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(('0.0.0.0', 0))
-        return sock.getsockname()[1]
+#: The RTPS port formula (DDSI-RTPS 9.6.1.1, Fast DDS's defaults): a domain's ports are
+#: ``PORT_BASE + DOMAIN_GAIN * domain`` plus an offset below :data:`DOMAIN_GAIN`.
+PORT_BASE, DOMAIN_GAIN = 7400, 250
+#: Offsets of the recorder's UDP port within its domain's block: past every port a participant
+#: of any domain listens on or announces to (offsets 0, 1 multicast; 10 + 2p and 11 + 2p
+#: unicast, discovery on localhost tries p < 32, so offsets up to 73). A port of the kernel's
+#: choice (its ephemeral range) could be another domain's discovery port: its participants
+#: would then announce themselves to the recorder.
+RECORDER_PORT_OFFSETS = range(150, 200)
+
+
+def recorder_port(domain_id: int) -> int:
+    """Return the first free UDP port of :data:`RECORDER_PORT_OFFSETS` in ``domain_id``'s block.
+
+    Raises OSError when all of them are taken (fifty recorders in one domain).
+    """
+    for offset in RECORDER_PORT_OFFSETS:
+        port = PORT_BASE + DOMAIN_GAIN * domain_id + offset
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(('0.0.0.0', port))
+            except OSError:
+                continue
+        return port
+    raise OSError(f'no free UDP port for a recorder in domain {domain_id}\'s offsets '
+                  f'{RECORDER_PORT_OFFSETS.start}..{RECORDER_PORT_OFFSETS.stop - 1}')
 
 
 @contextmanager
@@ -113,7 +135,7 @@ def recorder_over_udp(environ=None):
         return
     fd, path = tempfile.mkstemp(prefix='t1d_ap_recorder_', suffix='.xml')
     with os.fdopen(fd, 'w') as out:
-        out.write(RECORDER_PROFILE.format(port=free_udp_port(),
+        out.write(RECORDER_PROFILE.format(port=recorder_port(domain_id(env)),
                                           heartbeat_ns=HEARTBEAT_MS * 1_000_000))
     before = {name: env.pop(name, None) for name in PROFILE_VARS}
     env[PROFILE_VARS[0]] = path
@@ -125,6 +147,12 @@ def recorder_over_udp(environ=None):
             env.pop(name, None)
             if value is not None:
                 env[name] = value
+
+
+def domain_id(env) -> int:
+    """Return the ROS domain of an environment (``ROS_DOMAIN_ID``; 0, rcl's default, unset)."""
+    value = env.get('ROS_DOMAIN_ID', '').strip()
+    return int(value) if value else 0
 
 
 def _users_profile(env) -> bool:

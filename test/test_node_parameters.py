@@ -24,7 +24,8 @@ from t1d_ap import cli, params_cmd
 from t1d_ap.recorder import Recorder
 from t1d_common.parameters import param, ParamSpec, specs_of, text_table
 from t1d_ros.environment import (
-    DISCOVERY_RANGE_VAR, HEARTBEAT_MS, PROFILE_VARS, recorder_over_udp, use_fast_heartbeat,
+    DISCOVERY_RANGE_VAR, HEARTBEAT_MS, PROFILE_VARS, recorder_over_udp, recorder_port,
+    use_fast_heartbeat,
     use_localhost_discovery)
 from t1d_ros.run import help_text
 from virtual_patient.node import VirtualPatient
@@ -219,18 +220,20 @@ def test_the_recorders_profile_puts_its_readers_on_one_udp_port_for_the_block_on
     """recorder_over_udp: a default reader profile with one loopback UDP locator (a port free
     now), the graph's reader left to the defaults, our heartbeat; the environment and the file
     are as before once the block ends; a user's profile is never replaced."""
-    ours = {PROFILE_VARS[0]: use_fast_heartbeat(environ={})}
+    ours = {PROFILE_VARS[0]: use_fast_heartbeat(environ={}), 'ROS_DOMAIN_ID': '201'}
     before = dict(ours)
     ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     with recorder_over_udp(ours) as path:
-        assert ours == {PROFILE_VARS[0]: path}
+        assert ours == {PROFILE_VARS[0]: path, 'ROS_DOMAIN_ID': '201'}
         root = ElementTree.parse(path).getroot()
         readers = {r.get('profile_name'): r for r in root.findall('p:data_reader', ns)}
         default = next(r for r in readers.values() if r.get('is_default_profile') == 'true')
         locator, = default.findall('p:unicastLocatorList/p:locator/p:udpv4', ns)
         assert locator.find('p:address', ns).text == '127.0.0.1'
         port = int(locator.find('p:port', ns).text)
-        assert 1024 <= port <= 65535
+        # In its domain's block of ports, past those of discovery on localhost (offsets up
+        # to 73), so no participant of any domain announces itself there.
+        assert 7400 + 250 * 201 + 150 <= port < 7400 + 250 * 201 + 200 <= 65535
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.bind(('0.0.0.0', port))   # free: Fast DDS can open it
         assert list(readers['ros_discovery_info']) == []
@@ -239,6 +242,10 @@ def test_the_recorders_profile_puts_its_readers_on_one_udp_port_for_the_block_on
         # The node's main then sets the heartbeat profile: it leaves this one in force.
         assert use_fast_heartbeat(environ=ours) is None and ours[PROFILE_VARS[0]] == path
     assert ours == before and not Path(path).exists()
+    first = 7400 + 250 * 37 + 150
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(('0.0.0.0', first))
+        assert recorder_port(37) == first + 1   # a taken port is skipped
     user = {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}
     with recorder_over_udp(user) as path:
         assert path is None and user == {PROFILE_VARS[1]: str(tmp_path / 'mine.xml')}
