@@ -112,12 +112,27 @@ def test_absurd_meal_and_heart_rate_are_refused_counted_and_answered(benches):
 
 # -- parameters -----------------------------------------------------------------------------
 
+#: How long one set_parameters request waits for its answer before it is sent again, s.
+ANSWER_S = 5.0
+
+
 def _set(b: Bench, node: str, *params):
+    """Ask ``node`` to set ``params``; return its results.
+
+    The request is sent again while no answer comes (setting the same values twice changes
+    nothing): rmw_fastrtps drops a service's response when the client's response reader is
+    not matched to the response writer within the writer's max_blocking_time (100 ms by
+    default; ``__rmw_send_response``), which discovery on a loaded machine can exceed. Seen
+    once in a fresh-clone test run: no answer in 60 s.
+    """
     client = AsyncParameterClient(b.node, f'{b.ns}/{node}')
     assert b.spin_until(client.services_are_ready, WAIT_S), f'no parameter service of {node}'
-    future = client.set_parameters(list(params))
-    assert b.spin_until(future.done, WAIT_S), 'no answer to set_parameters'
-    return future.result().results
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        future = client.set_parameters(list(params))
+        if b.spin_until(future.done, min(ANSWER_S, deadline - time.monotonic())):
+            return future.result().results
+    raise AssertionError(f'no answer to set_parameters from {node} in {WAIT_S:g} s')
 
 
 def test_controller_applies_live_safety_limits_and_refuses_the_rest(benches):
