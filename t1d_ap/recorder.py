@@ -171,6 +171,8 @@ class ClockMarks:
     def __init__(self):
         self._wall = []
         self._sim = []
+        # Whether the first mark kept is the first /clock seen (nothing dropped or cleared).
+        self._from_first = True
 
     def add(self, wall_ns: int, sim_ns: int):
         """Add the /clock sent at ``wall_ns`` carrying ``sim_ns``."""
@@ -179,19 +181,31 @@ class ClockMarks:
         if self._wall and wall_ns < self._wall[-1]:  # the wall clock stepped back: start anew
             self._wall.clear()
             self._sim.clear()
+            self._from_first = False
         self._wall.append(wall_ns)
         self._sim.append(sim_ns)
         if len(self._wall) > 2 * self.KEEP:
             del self._wall[:self.KEEP], self._sim[:self.KEEP]
+            self._from_first = False
 
     def newest(self) -> int | None:
         """Return when the newest /clock seen was sent (its source timestamp, ns), or None."""
         return self._wall[-1] if self._wall else None
 
     def at(self, wall_ns: int) -> int | None:
-        """Return the sim time (ns) of the last /clock sent at or before ``wall_ns``, or None."""
-        i = bisect.bisect_right(self._wall, wall_ns) if wall_ns else 0
-        return self._sim[i - 1] if i else None
+        """Return the sim time (ns) of the last /clock sent at or before ``wall_ns``, or None.
+
+        A message sent before the first /clock seen, when that one started simulated time
+        (sim time 0), was sent at sim time 0: a lockstep trial's ``patient/profile``, latched,
+        can reach a recorder on UDP after the first minutes' /clock (it is resent to a reader
+        that joins), and the node's clock would stamp it minutes late. None when unknown.
+        """
+        if not wall_ns:
+            return None
+        i = bisect.bisect_right(self._wall, wall_ns)
+        if i:
+            return self._sim[i - 1]
+        return 0 if self._from_first and self._sim and self._sim[0] == 0 else None
 
 
 class Recorder(Node):

@@ -392,6 +392,19 @@ def test_clock_marks_and_clock_decoding():
     assert [marks.at(t) for t in (9, 10, 19, 20, 35, 0)] == [None, 100, 100, 200, 300, None]
     marks.add(15, 150)  # the wall clock stepped back: older marks no longer apply
     assert marks.at(29) == 150 and marks.at(14) is None
+    # Sent before the first /clock, which started simulated time: sim time 0, even when it
+    # arrives after later /clock messages (a latched sample resent to a reader on UDP; the
+    # node's clock had stamped a day's patient/profile at minute 3). Unknown once the first
+    # mark is gone, or when the first /clock seen came later than time 0.
+    started = ClockMarks()
+    for wall, sim in ((10, 0), (20, 60), (30, 120)):
+        started.add(wall, sim)
+    assert [started.at(t) for t in (5, 10, 25, 0)] == [0, 0, 60, None]
+    started.add(5, 180)   # stepped back: the first mark is no longer the first /clock
+    assert started.at(4) is None
+    joined_late = ClockMarks()
+    joined_late.add(10, 180)
+    assert joined_late.at(5) is None
     store = get_typestore(Stores.ROS2_JAZZY)
     clock = store.types['rosgraph_msgs/msg/Clock'](
         clock=store.types['builtin_interfaces/msg/Time'](sec=61, nanosec=5))
