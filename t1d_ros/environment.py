@@ -118,22 +118,29 @@ def recorder_port(domain_id: int) -> int:
 def recorder_over_udp(environ=None):
     """Run the block with this process's readers on UDP only (:data:`RECORDER_PROFILE`).
 
-    Fast DDS gives up, for good, the shared-memory port of a reader that has taken nothing for
-    1 s once the port is full (its health check): a recorder stalled longer than that (starved
-    of CPU, stopped) lost every later message. Over UDP the stalled reader's socket overflows
-    instead, and its reliable writers resend what it lacks once it runs again, from their
-    histories (``t1d_ros.qos.RELIABLE``: about 15 s of a lockstep trial).
+    Through shared memory, a recorder stalled for over about 1 s (starved of CPU, stopped)
+    lost every later message in some runs (2 of 7 at 3 s under load): Fast DDS checks a full
+    port's reader within 1 s (its health check) and stopped delivering there. Over UDP the
+    stalled reader's socket overflows instead, and its reliable writers resend what it lacks
+    once it runs again, from their histories (``t1d_ros.qos.RELIABLE``: about 15 s of a
+    lockstep trial).
 
-    The profile is written to a temporary file named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` for
-    the block (the node's main, whose ``rclpy.init`` and first node read it; the heartbeat
-    profile of :func:`use_fast_heartbeat` then leaves it in force, as a file not of ours), and
-    removed after. A profile of the user's is left in force: yields None then, else the path.
+    The profile is written to a file of its own (in ``ROS_LOG_DIR`` when set, else the
+    temporary directory) named in ``FASTRTPS_DEFAULT_PROFILES_FILE`` for the block (the
+    node's main, whose ``rclpy.init`` and first node read it; the heartbeat profile of
+    :func:`use_fast_heartbeat` then leaves it in force, as a file not of ours), and removed
+    after. A profile of the user's is left in force: yields None then, else the path.
     """
     env = os.environ if environ is None else environ
     if _users_profile(env):
         yield None
         return
-    fd, path = tempfile.mkstemp(prefix='t1d_ap_recorder_', suffix='.xml')
+    # Beside the node's ROS logs when it has a directory of them (a trial's), so a SIGKILLed
+    # recorder leaves its profile there, not in the temporary directory.
+    where = env.get('ROS_LOG_DIR') or None
+    if where:
+        os.makedirs(where, exist_ok=True)
+    fd, path = tempfile.mkstemp(prefix='t1d_ap_recorder_', suffix='.xml', dir=where)
     with os.fdopen(fd, 'w') as out:
         out.write(RECORDER_PROFILE.format(port=recorder_port(domain_id(env)),
                                           heartbeat_ns=HEARTBEAT_MS * 1_000_000))
@@ -150,9 +157,14 @@ def recorder_over_udp(environ=None):
 
 
 def domain_id(env) -> int:
-    """Return the ROS domain of an environment (``ROS_DOMAIN_ID``; 0, rcl's default, unset)."""
-    value = env.get('ROS_DOMAIN_ID', '').strip()
-    return int(value) if value else 0
+    """Return the ROS domain of an environment (``ROS_DOMAIN_ID``; 0, rcl's default, unset).
+
+    A value that is no domain gives 0 here: ``rclpy.init`` then refuses it in one line.
+    """
+    try:
+        return int(env.get('ROS_DOMAIN_ID', '').strip() or 0)
+    except ValueError:
+        return 0
 
 
 def _users_profile(env) -> bool:

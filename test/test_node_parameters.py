@@ -220,11 +220,13 @@ def test_the_recorders_profile_puts_its_readers_on_one_udp_port_for_the_block_on
     """recorder_over_udp: a default reader profile with one loopback UDP locator (a port free
     now), the graph's reader left to the defaults, our heartbeat; the environment and the file
     are as before once the block ends; a user's profile is never replaced."""
-    ours = {PROFILE_VARS[0]: use_fast_heartbeat(environ={}), 'ROS_DOMAIN_ID': '201'}
+    logs = tmp_path / 'logs'
+    ours = {PROFILE_VARS[0]: use_fast_heartbeat(environ={}), 'ROS_DOMAIN_ID': '201',
+            'ROS_LOG_DIR': str(logs)}
     before = dict(ours)
     ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     with recorder_over_udp(ours) as path:
-        assert ours == {PROFILE_VARS[0]: path, 'ROS_DOMAIN_ID': '201'}
+        assert ours == {**before, PROFILE_VARS[0]: path} and Path(path).parent == logs
         root = ElementTree.parse(path).getroot()
         readers = {r.get('profile_name'): r for r in root.findall('p:data_reader', ns)}
         default = next(r for r in readers.values() if r.get('is_default_profile') == 'true')
