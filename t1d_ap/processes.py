@@ -250,13 +250,19 @@ def fork_node(server: ForkServer | None, argv, env: dict, log_path) -> ForkedPro
         return None
 
 
-def node_argv(module: str, params_file: Path, extra: list | None = None, own=()) -> list:
-    """Return the command line of a node module run with this interpreter.
+#: A node module's own flags in a trial, before ``--ros-args``. The recorder's subscriptions
+#: are all reliable there, so its readers take UDP (a stall over 1 s lost every later message
+#: through shared memory: t1d_ap.recorder).
+NODE_FLAGS = {'t1d_ap.recorder': ('--udp',)}
 
-    ``own``: the node's own flags, before ``--ros-args``; ``extra``: more ROS arguments.
+
+def node_argv(module: str, params_file: Path, extra: list | None = None) -> list:
+    """Return the command line of a node module of a trial run with this interpreter.
+
+    The module's :data:`NODE_FLAGS`, then ``--ros-args``, the params file and ``extra``.
     """
-    return [sys.executable, '-m', module, *own, '--ros-args', '--params-file',
-            str(params_file), *(extra or [])]
+    return [sys.executable, '-m', module, *NODE_FLAGS.get(module, ()), '--ros-args',
+            '--params-file', str(params_file), *(extra or [])]
 
 
 def stop_all(children, grace_s: float = STOP_GRACE_S) -> None:

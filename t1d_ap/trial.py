@@ -81,9 +81,6 @@ EXTERNAL_SETTLE_S = 1.0
 #: node took up to 2.1 s here, more under load: 8 s ran out in two fresh-clone test runs of
 #: three; stops at the first node seen), s.
 NAME_PROBE_S = 20.0
-#: The recorder's flags in a trial: every subscription is reliable, so its readers take UDP
-#: (a stall over 1 s lost every later message through shared memory: t1d_ap.recorder).
-RECORDER_FLAGS = ('--udp',)
 #: Name (and log name) of the one process of a ``single_process`` trial's nodes.
 SINGLE_PROCESS = 'nodes'
 #: Interpreter names that mean "this Python" in a controller command (it has the ROS wheels).
@@ -424,8 +421,7 @@ def run_trial(scenario: TrialScenario, patient: str, out_dir: Path, speed='max',
                 {name: extra_args.get(name) for name, _ in modules}),
                 log_dir / f'{SINGLE_PROCESS}.log')]
         else:
-            ours = [Child(name, node_argv(module, params_file, extra_args.get(name),
-                                          own=RECORDER_FLAGS if name == 'recorder' else ()),
+            ours = [Child(name, node_argv(module, params_file, extra_args.get(name)),
                           log_dir / f'{name}.log') for name, module in modules]
         server = None if single_process else forkserver.shared()
         for child in ours:

@@ -58,32 +58,28 @@ PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE
 PROFILE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fastdds')
 
 
-#: The recorder's Fast DDS profile (:func:`recorder_over_udp`): every reader takes its data on
-#: one UDP port of loopback (:func:`recorder_port`), so no writer delivers to it through shared
-#: memory. rmw_fastrtps gives each participant both transports with discovery on localhost and
-#: cannot be told otherwise, but a reader's own locators decide where writers send.
-#: ``ros_discovery_info`` (the graph's reader) keeps the defaults: rmw asks for a port of its
-#: own there, which Fast DDS refuses beside explicit locators. The writers' heartbeat is
-#: :data:`HEARTBEAT_MS`'s.
-RECORDER_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS profile of a t1d_exercise_ap recorder (t1d_ros/environment.py), written at its
-     start: its readers take data over UDP on loopback only, never from shared memory. -->
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+#: The readers of a recorder's Fast DDS profile (:func:`recorder_over_udp`), added to our
+#: heartbeat profile: every reader takes its data on one UDP port of loopback
+#: (:func:`recorder_port`), so no writer delivers to it through shared memory. rmw_fastrtps
+#: gives each participant both transports with discovery on localhost and cannot be told
+#: otherwise, but a reader's own locators decide where writers send. ``ros_discovery_info``
+#: (the graph's reader) keeps the defaults: rmw asks for a port of its own there, which Fast
+#: DDS refuses beside explicit locators.
+RECORDER_READERS = """\
   <data_reader profile_name="t1d_ap_recorder_reader" is_default_profile="true">
     <unicastLocatorList>
       <locator><udpv4><address>127.0.0.1</address><port>{port}</port></udpv4></locator>
     </unicastLocatorList>
   </data_reader>
   <data_reader profile_name="ros_discovery_info"/>
-  <data_writer profile_name="t1d_ap_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod>
-        <sec>0</sec><nanosec>{heartbeat_ns}</nanosec>
-      </heartbeatPeriod>
-    </times>
-  </data_writer>
-</profiles>
 """
+
+
+def recorder_profile(port: int) -> str:
+    """Return our heartbeat profile (:data:`HEARTBEAT_MS`) with :data:`RECORDER_READERS`."""
+    with open(profile_path(HEARTBEAT_MS), encoding='utf-8') as ours:
+        text = ours.read()
+    return text.replace('</profiles>', RECORDER_READERS.format(port=port) + '</profiles>')
 
 
 #: The RTPS port formula (DDSI-RTPS 9.6.1.1, Fast DDS's defaults): a domain's ports are
@@ -116,7 +112,7 @@ def recorder_port(domain_id: int) -> int:
 
 @contextmanager
 def recorder_over_udp(environ=None):
-    """Run the block with this process's readers on UDP only (:data:`RECORDER_PROFILE`).
+    """Run the block with this process's readers on UDP only (:func:`recorder_profile`).
 
     Through shared memory, a recorder stalled for over about 1 s (starved of CPU, stopped)
     lost every later message in some runs (2 of 7 at 3 s under load): Fast DDS checks a full
@@ -142,8 +138,7 @@ def recorder_over_udp(environ=None):
         os.makedirs(where, exist_ok=True)
     fd, path = tempfile.mkstemp(prefix='t1d_ap_recorder_', suffix='.xml', dir=where)
     with os.fdopen(fd, 'w') as out:
-        out.write(RECORDER_PROFILE.format(port=recorder_port(domain_id(env)),
-                                          heartbeat_ns=HEARTBEAT_MS * 1_000_000))
+        out.write(recorder_profile(recorder_port(domain_id(env))))
     before = {name: env.pop(name, None) for name in PROFILE_VARS}
     env[PROFILE_VARS[0]] = path
     try:

@@ -39,7 +39,7 @@ from t1d_ap.processes import (  # noqa: E402
 from t1d_ap.recorder import ClockMarks  # noqa: E402
 from t1d_ap.scenario import TrialScenario  # noqa: E402
 from t1d_ap.testing.processes import Proc, stop_all  # noqa: E402
-from t1d_ap.trial import node_parameters, RECORDER_FLAGS  # noqa: E402
+from t1d_ap.trial import node_parameters  # noqa: E402
 from t1d_ros.qos import RELIABLE, RELIABLE_INPUT  # noqa: E402
 from virtual_patient.params import get_patient  # noqa: E402
 from virtual_patient.sensor import sensor_params  # noqa: E402
@@ -203,8 +203,7 @@ class PatientGraph:
             env = child_environment(self._domain.domain_id, log_dir / 'ros')
             server = forkserver.shared()
             for name, module, extra in modules:
-                own = RECORDER_FLAGS if name == 'recorder' else ()   # as in a trial
-                self.children.append(Proc(name, node_argv(module, params_file, extra, own), env,
+                self.children.append(Proc(name, node_argv(module, params_file, extra), env,
                                           log_dir, server=server))
             self._wait_held_at_zero()
         except BaseException:
