@@ -12,6 +12,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/.ros_log
 OUT ?= out/demo-$(shell date +%Y%m%d-%H%M%S)
 JOBS ?= 2
+# pytest-xdist workers of `make test`; WORKERS=0 runs the tests in one process, in order.
+WORKERS ?= 3
 
 .PHONY: setup setup-peer demo test bench lint clean
 
@@ -47,7 +49,7 @@ demo: setup
 # workers left the cores 29 % idle (BENCHMARKS.md, "The test suite"). At this load the recorder
 # once lost messages; the 20-ms heartbeat and deeper writer histories fixed that (issue 8).
 test: setup
-	$(BIN)/python -m pytest -n 3 --dist loadgroup --timeout 600 test
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup --timeout 600 test
 
 bench: setup setup-peer
 	$(BIN)/python bench/bench_simulator.py --peer-python $(PEER_VENV)/bin/python
