@@ -118,7 +118,7 @@ def recorder_over_udp(environ=None):
     lost every later message in some runs (2 of 7 at 3 s under load): Fast DDS checks a full
     port's reader within 1 s (its health check) and stopped delivering there. Over UDP the
     stalled reader's socket overflows instead, and its reliable writers resend what it lacks
-    once it runs again, from their histories (``t1d_ros.qos.RELIABLE``: about 15 s of a
+    once it runs again, from their histories (``t1d_ros.qos.RELIABLE``: 5-15 s of a
     lockstep trial).
 
     The profile is written to a file of its own (in ``ROS_LOG_DIR`` when set, else the

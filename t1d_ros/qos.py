@@ -7,12 +7,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 #: Commands and physiological signals between our nodes: reliable, deep enough for bursts.
 #: On a writer the depth is also the window of repair: a sample a reader has not acknowledged
-#: is gone once ``depth`` newer ones are published, and a lockstep trial publishes about 300
-#: a second on each per-minute topic. 5000 hold about 15 s of it (100 lost 35 samples of each
-#: per-minute topic to a recorder stopped for 0.5 s; 1000, 45 of /exercise/state to one stopped
-#: for 2.5 s); a trial's recorder takes UDP, where nothing is given up (t1d_ap.recorder).
-#: No cost measured on a lockstep day (x0.97 wall, x1.00 CPU against 1000,
-#: BENCHMARKS.md).
+#: is gone once ``depth`` newer ones are published, and a lockstep trial publishes 300 (under
+#: load) to 950 (quiet machine) a second on each per-minute topic. 5000 hold 5-15 s of it
+#: (100 lost 35 samples of each per-minute topic to a recorder stopped for 0.5 s; 1000, 45 of
+#: /exercise/state to one stopped for 2.5 s); a trial's recorder takes UDP, where nothing is
+#: given up (t1d_ap.recorder). No cost measured on a lockstep day (x0.97 wall, x1.00 CPU
+#: against 1000, BENCHMARKS.md).
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)

@@ -189,18 +189,21 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
         assert 'Traceback' not in log.read_text(), log.name
 
 
-#: A day in closed loop with a meal and an exercise bout: every kind of message a trial sends.
-_A_DAY = """version: 1
-name: a_day
+#: Two days in closed loop with a meal and an exercise bout: every kind of message a trial
+#: sends, and enough simulated minutes for a 3-s stall on a quiet machine (a day took 1.46 s
+#: from minute 20 to minute 1400 there, cutting the stall short of the port's 1-s check).
+_STALL_DAYS_MIN = 2880
+_TWO_DAYS = f"""version: 1
+name: two_days
 patients: adult#001
-duration_min: 1440
+duration_min: {_STALL_DAYS_MIN}
 seed: 3
 meals:
-  - {t_min: 60, grams: 50}
+  - {{t_min: 60, grams: 50}}
 exercise:
   noise_sd_bpm: 3.0
   bouts:
-    - {start_min: 240, duration_min: 45, rise_bpm: 50, ramp_up_min: 5, ramp_down_min: 5}
+    - {{start_min: 240, duration_min: 45, rise_bpm: 50, ramp_up_min: 5, ramp_down_min: 5}}
 controller:
   mode: closed_loop
   strategy: basal_reduction
@@ -208,7 +211,7 @@ controller:
 
 
 def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
-    """The recorder stopped (SIGSTOP) for 3 s from minute 20 of a day: every message is in
+    """The recorder stopped (SIGSTOP) for 3 s from minute 20 of two days: every message is in
     the bag, the controller's included.
 
     Meanwhile its UDP socket overflows (its readers take no shared memory), and what was
@@ -218,14 +221,14 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
       samples of /cgm, /insulin/basal_rate and /hypo/* (the writers left before it came);
       the project's profile heartbeats every 20 ms.
     - Histories 100 deep: a 0.5-s stall lost 35 of each per-minute topic; now 5000 (writers
-      and the recorder's readers, about 15 s of a lockstep trial).
+      and the recorder's readers, 5-15 s of a lockstep trial).
     - The recorder's readers on shared memory: Fast DDS gives up a full port whose reader
       has taken nothing for 1 s, for good. A 3-s stall did so in one fresh-clone test run
       (the bag kept 131 of 1441 /bg; the trial failed saying so), and this test stopped at
       0.9 s; the recorder's readers now take UDP only (t1d_ros.environment.recorder_over_udp).
     """
-    scenario = tmp_path / 'a_day.yaml'
-    scenario.write_text(_A_DAY)
+    scenario = tmp_path / 'two_days.yaml'
+    scenario.write_text(_TWO_DAYS)
     out = tmp_path / 'out'
     proc = subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial', str(scenario),
                              '--out', str(out)],
@@ -240,7 +243,7 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
             stopped_at, stopped = _sim_minute(progress), time.monotonic()
             # The stall's length is the stimulus: lockstep does not wait for the recorder,
             # so the minutes advance meanwhile (the guard keeps the end out of the stall).
-            poll_until(lambda: _sim_minute(progress) >= 1400, 3.0)
+            poll_until(lambda: _sim_minute(progress) >= _STALL_DAYS_MIN - 40, 3.0)
             resumed_at, stalled_s = _sim_minute(progress), time.monotonic() - stopped
             queued = udp_queued_bytes(int(recorder))
         finally:
@@ -255,12 +258,13 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
     # memory, only discovery traffic, 2-18 KB, was seen queued there).
     assert queued > 100_000, queued
     counts = message_counts(out / 'adult001' / 'bag')
+    minutes, samples = _STALL_DAYS_MIN, _STALL_DAYS_MIN // 5 + 1
     for topic in ('/clock', '/bg', '/heart_rate', '/exercise/state'):
-        assert counts[topic] == 1441, topic
-    assert counts['/pump/delivered'] == 1440
-    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == 289
+        assert counts[topic] == minutes + 1, topic
+    assert counts['/pump/delivered'] == minutes
+    assert counts['/cgm'] == counts['/hypo/prediction'] == counts['/hypo/alert'] == samples
     # One basal answer per CGM sample and one per meal announcement.
-    assert counts['/insulin/basal_rate'] == 289 + counts['/meal/announcement'] > 289
+    assert counts['/insulin/basal_rate'] == samples + counts['/meal/announcement'] > samples
     assert 'not acknowledged' not in (out / 'adult001' / 'logs' / 'virtual_patient.log'
                                       ).read_text()
 
