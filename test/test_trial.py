@@ -22,6 +22,7 @@ from t1d_ap.trial import run_trial, TrialFailed
 from t1d_ap.testing.bags import message_counts, raw_streams
 from t1d_ap.testing.processes import poll_until, udp_queued_bytes, wait_until
 from virtual_patient.params import get_patient
+from virtual_patient.sensor import sensor_params
 from virtual_patient.simulator import simulate
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -192,18 +193,17 @@ def test_signal_stops_everything_within_5_s_with_a_readable_bag(tmp_path, sig):
 #: Two days in closed loop with a meal and an exercise bout: every kind of message a trial
 #: sends, and enough simulated minutes for a 3-s stall on a quiet machine (a day took 1.46 s
 #: from minute 20 to minute 1400 there, cutting the stall short of the port's 1-s check).
-_STALL_DAYS_MIN = 2880
-_TWO_DAYS = f"""version: 1
+_TWO_DAYS = """version: 1
 name: two_days
 patients: adult#001
-duration_min: {_STALL_DAYS_MIN}
+duration_min: 2880
 seed: 3
 meals:
-  - {{t_min: 60, grams: 50}}
+  - {t_min: 60, grams: 50}
 exercise:
   noise_sd_bpm: 3.0
   bouts:
-    - {{start_min: 240, duration_min: 45, rise_bpm: 50, ramp_up_min: 5, ramp_down_min: 5}}
+    - {start_min: 240, duration_min: 45, rise_bpm: 50, ramp_up_min: 5, ramp_down_min: 5}
 controller:
   mode: closed_loop
   strategy: basal_reduction
@@ -229,6 +229,7 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
     """
     scenario = tmp_path / 'two_days.yaml'
     scenario.write_text(_TWO_DAYS)
+    minutes = load_scenario(scenario).duration_min
     out = tmp_path / 'out'
     proc = subprocess.Popen([sys.executable, '-m', 't1d_ap.cli', 'trial', str(scenario),
                              '--out', str(out)],
@@ -243,7 +244,7 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
             stopped_at, stopped = _sim_minute(progress), time.monotonic()
             # The stall's length is the stimulus: lockstep does not wait for the recorder,
             # so the minutes advance meanwhile (the guard keeps the end out of the stall).
-            poll_until(lambda: _sim_minute(progress) >= _STALL_DAYS_MIN - 40, 3.0)
+            poll_until(lambda: _sim_minute(progress) >= minutes - 40, 3.0)
             resumed_at, stalled_s = _sim_minute(progress), time.monotonic() - stopped
             queued = udp_queued_bytes(int(recorder))
         finally:
@@ -258,7 +259,7 @@ def test_a_recorder_stalled_for_3_s_loses_no_message(tmp_path):
     # memory, only discovery traffic, 2-18 KB, was seen queued there).
     assert queued > 100_000, queued
     counts = message_counts(out / 'adult001' / 'bag')
-    minutes, samples = _STALL_DAYS_MIN, _STALL_DAYS_MIN // 5 + 1
+    samples = minutes // sensor_params().sample_min + 1
     for topic in ('/clock', '/bg', '/heart_rate', '/exercise/state'):
         assert counts[topic] == minutes + 1, topic
     assert counts['/pump/delivered'] == minutes
